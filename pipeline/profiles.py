@@ -55,20 +55,32 @@ def strip_areas(poly: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return np.array([polygon_area(clip_polygon(poly, lo, hi)) for lo, hi in zip(edges[:-1], edges[1:])])
 
 
-def centre_density(z_mm: np.ndarray, n_frames: int, poly: np.ndarray, d_mm: float,
-                   step_mm: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Number density of bead centres per frame (1/mm^2) against z, smoothed over d/2.
+def centre_density(z_mm: np.ndarray, n_frames: int, poly: np.ndarray, d_mm: float, *,
+                   step_mm: float | None = None, sigma_mm: float | None = None,
+                   z_range_mm: tuple[float, float] | None = None,
+                   weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Number density of bead centres per frame (1/mm^2) against z, Gaussian-smoothed.
+
+    Parameters
+    ----------
+    z_mm : (n,) heights of the centres (mm), all frames together.
+    n_frames : frames the centres come from.
+    poly : (m, 2) the view polygon (x, z) in mm; the density is per area in view.
+    d_mm : bead diameter; the defaults are bins of d/8 smoothed over sigma = d/2.
+    step_mm, sigma_mm : bin width and smoothing (mm).
+    z_range_mm : (lo, hi) the heights to cover (default: the view's).
+    weights : (n,) counts per entry (e.g. a histogram's), default 1.
 
     Returns
     -------
-    z_grid : (m,) bin centres (mm), dens : (m,) centres per mm^2 per frame (NaN where no area in view)
+    z_grid : (k,) bin centres (mm), dens : (k,) centres per mm^2 per frame (NaN where no area in view)
     """
     step = step_mm or d_mm / 8
-    zmin, zmax = poly[:, 1].min(), poly[:, 1].max()
-    edges = np.arange(zmin, zmax + step, step)
-    counts, _ = np.histogram(z_mm, edges)
+    sigma = (sigma_mm or d_mm / 2) / step
+    lo, hi = z_range_mm if z_range_mm is not None else (poly[:, 1].min(), poly[:, 1].max())
+    edges = np.arange(lo, hi + step, step)
+    counts, _ = np.histogram(z_mm, edges, weights=weights)
     area = strip_areas(poly, edges)
-    sigma = (d_mm / 2) / step
     half = int(math.ceil(4 * sigma))
     kern = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
     num = np.convolve(counts.astype(float), kern, "same")
@@ -78,29 +90,70 @@ def centre_density(z_mm: np.ndarray, n_frames: int, poly: np.ndarray, d_mm: floa
     return (edges[:-1] + edges[1:]) / 2, dens
 
 
-def free_surface(z_grid: np.ndarray, dens: np.ndarray, d_mm: float, layer_mm: float | None = None) -> float:
-    """Height (same frame as z_grid) of the free surface: d/2 above where the centre density
-    falls to half its mean in the flowing layer (the band ``layer_mm`` thick below that point,
-    3 d by default; two passes).
+def _last_crossing(zg: np.ndarray, dn: np.ndarray, level: float) -> float:
+    """Highest z where dn falls through ``level`` (linear interpolation between the two bins)."""
+    i = np.flatnonzero(dn >= level)[-1]
+    if i + 1 >= len(zg):
+        return float(zg[i])
+    f = (dn[i] - level) / (dn[i] - dn[i + 1])
+    return float(zg[i] + f * (zg[i + 1] - zg[i]))
+
+
+def half_density_height(z_grid: np.ndarray, dens: np.ndarray, d_mm: float,
+                        layer_mm: float | None = None) -> tuple[float, float]:
+    """Highest height where the density falls to half its mean in the flowing layer.
+
+    The mean is taken over the band ``layer_mm`` thick (3 d by default) ending d/2 below the
+    crossing; crossing and mean are found together in three passes.
+
+    Returns
+    -------
+    z_half : float (mm, the frame of z_grid); mean : float, the layer's mean density.
     """
     ok = np.isfinite(dens)
     if not ok.any() or np.nanmax(dens) <= 0:
         raise ValueError("no bead centres to find the free surface")
     zg, dn = z_grid[ok], dens[ok]
-    band = layer_mm or 3 * d_mm
-    top = zg[np.flatnonzero(dn > 0.2 * dn.max())[-1]]
-    z_half = top
+    band = max(layer_mm or 3 * d_mm, 2 * d_mm)
+    z_half = zg[np.flatnonzero(dn > 0.2 * dn.max())[-1]]
+    ref = dn.max()
     for _ in range(3):
-        sel = (zg <= z_half - d_mm / 2) & (zg >= z_half - max(band, 2 * d_mm))
+        sel = (zg <= z_half - d_mm / 2) & (zg >= z_half - band)
         ref = dn[sel].mean() if sel.any() else dn.max()
-        above = np.flatnonzero(dn >= 0.5 * ref)
-        i = above[-1]
-        if i + 1 < len(zg):  # interpolate the crossing between i and i + 1
-            f = (dn[i] - 0.5 * ref) / (dn[i] - dn[i + 1])
-            z_half = zg[i] + f * (zg[i + 1] - zg[i])
-        else:
-            z_half = zg[i]
-    return float(z_half + d_mm / 2)
+        z_half = _last_crossing(zg, dn, 0.5 * ref)
+    return z_half, float(ref)
+
+
+def free_surface(z_mm: np.ndarray, n_frames: int, poly: np.ndarray, d_mm: float, *,
+                 weights: np.ndarray | None = None, layer_mm: float | None = None) -> float:
+    """Height of the free surface: d/2 above where the density of bead centres falls to half its
+    mean in the flowing layer.
+
+    Two resolutions.  A density smoothed over d/2 finds the crossing and the layer's mean without
+    being fooled by the layering of beads; the crossing itself is then read from a density smoothed
+    over only d/100 within d of it.  The fine pass matters at a sharp top edge: under a free
+    surface the topmost beads form a dense sheet (as under any wall), and smoothing over d/2
+    spreads that sheet upwards and puts the crossing up to ~0.6 mm too high.  Where the edge is
+    smooth the two passes agree.
+
+    Parameters
+    ----------
+    z_mm : (n,) heights of the visible centres (mm), all frames; weights : (n,) their counts.
+    n_frames : frames they come from.  poly : (m, 2) view polygon (x, z) in mm.
+    d_mm : bead diameter (mm).  layer_mm : band for the layer's mean (3 d by default).
+
+    Returns
+    -------
+    float, the free surface height in the frame of ``z_mm`` (mm).
+    """
+    zg, dens = centre_density(z_mm, n_frames, poly, d_mm, weights=weights)
+    z_coarse, ref = half_density_height(zg, dens, d_mm, layer_mm)
+    zf, df = centre_density(z_mm, n_frames, poly, d_mm, step_mm=d_mm / 300, sigma_mm=d_mm / 100,
+                            z_range_mm=(z_coarse - d_mm, z_coarse + d_mm), weights=weights)
+    ok = np.isfinite(df)
+    if not np.any(df[ok] >= 0.5 * ref):  # too few centres for the fine pass
+        return z_coarse + d_mm / 2
+    return _last_crossing(zf[ok], df[ok], 0.5 * ref) + d_mm / 2
 
 
 @dataclass(frozen=True)

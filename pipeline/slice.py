@@ -27,7 +27,7 @@ from .fastlocate import add_centres, fast_locate, supports as fast_supports
 from .link import LinkSettings, link_window
 from .locate import Features, LocateSettings, choose_method, locate
 from .orient import Orientation, orientation, to_flow, velocity_to_flow, view_polygon
-from .profiles import Profile, build_profile, centre_density, free_surface, velocity_profile, layer_edges
+from .profiles import Profile, build_profile, free_surface, layer_edges
 from .runner import Clock, Stage, run_stages, timed
 from .scene import Scene
 from .slicefit import SliceFit, fit_slice, halves_agree
@@ -265,10 +265,9 @@ def profile_stage(tracking: Tracking, orientation: Orientation, settings: SliceS
     poly = view_polygon(tracking.shape, margin, o, px)
     hx, hy, hc = histogram_points(tracking.histogram)
     _, fz = to_flow(hx, hy, o, px)
-    # the free surface from the density of bead centres (repeat the histogram's counts as weights)
-    zg, dens = centre_density(np.repeat(fz, hc.astype(np.int64)), tracking.n_frames_located, poly, s.diameter_mm)
+    # the free surface from the density of bead centres (the histogram's counts as weights)
     try:
-        z0 = free_surface(zg, dens, s.diameter_mm)
+        z0 = free_surface(fz, tracking.n_frames_located, poly, s.diameter_mm, weights=hc)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     poly_z = poly - np.array([0.0, z0])
@@ -284,10 +283,7 @@ def profile_stage(tracking: Tracking, orientation: Orientation, settings: SliceS
     prof = build_profile(tz, vx, vz, np.repeat(fz - z0, hc.astype(np.int64)), tracking.n_frames_located, poly_z,
                          s.diameter_mm, s.gap_mm, s.layer_mm, porthole)
     edges = layer_edges(max(tz.max(), 0.0), poly_z[:, 1].min(), s.layer_mm)
-    half = tracking.n_frames / 2
-    first = w["t_frame"] < half
-    agree, p = halves_agree(velocity_profile(tz[first], vx[first], vz[first], edges),
-                            velocity_profile(tz[~first], vx[~first], vz[~first], edges))
+    agree, p = halves_agree(tz, vx, w["t_frame"], edges, tracking.n_frames)
     windows = dict(w, z_mm=tz, vx_mm_per_s=vx, vz_mm_per_s=vz)
     return {"profile": prof, "z_surface_mm": z0, "steady": (agree, p), "windows": windows}
 

@@ -165,17 +165,65 @@ def fit_slice(z: np.ndarray, vx: np.ndarray, d: float, vx_rotation: np.ndarray |
                     (float(-R + d / 2), float(z[layer].max())), int(layer.sum()))
 
 
-def halves_agree(p1: dict, p2: dict, min_n: int = 10, alpha: float = 0.01) -> tuple[bool, float]:
-    """Do two velocity profiles (from :func:`pipeline.profiles.velocity_profile`) agree?
+def _mean_variance_factor(n: int, r: float) -> float:
+    """f with Var(mean of n points) = sigma^2 f / n for an AR(1) series of lag-one correlation r."""
+    k = np.arange(1, n)
+    return float(1 + 2 * np.sum((1 - k / n) * r ** k))
 
-    A chi-square test over the layers with at least ``min_n`` tracks in both: sum of
-    (v1 - v2)^2 / (se1^2 + se2^2).  Returns (agree at level alpha, p-value).
+
+def halves_agree(z_mm: np.ndarray, vx_mm_per_s: np.ndarray, t_frame: np.ndarray, edges: np.ndarray,
+                 n_frames: int, *, min_windows: int = 6, alpha: float = 0.01) -> tuple[bool, float]:
+    """Do the first and second halves of the movie give the same velocity profile?
+
+    The tracks of one bead in successive windows are correlated (it keeps its place and much of
+    its velocity), so tracks are not independent samples.  Per layer the series of window means
+    (the mean v_x of the layer's tracks in each window of frames) is taken as an AR(1) process
+    whose lag-one correlation r is pooled over the layers (about each half's mean, corrected for
+    the bias of short series).  A half of n windows then has Var(mean) = sigma^2 f(n, r) / n,
+    with sigma^2 = sum (y - mean)^2 / (n - f) (the scatter about a mean of correlated points
+    reads low).  Per layer (at least ``min_windows`` windows in each half) the difference of the
+    halves over its error is a normal score; the sum of their squares is chi-square over layers.
+
+    Parameters
+    ----------
+    z_mm, vx_mm_per_s, t_frame : (n,) per track window: height, velocity, first frame.
+    edges : (m + 1,) ascending layer edges (mm).  n_frames : frames in the movie.
+
+    Returns
+    -------
+    (agree at level alpha, p-value)
     """
-    ok = (p1["n"] >= min_n) & (p2["n"] >= min_n)
-    if not ok.any():
+    layer = np.digitize(z_mm, edges) - 1
+    m = len(edges) - 1
+    starts, window = np.unique(np.asarray(t_frame), return_inverse=True)
+    inside = (layer >= 0) & (layer < m)
+    cell = layer[inside] * len(starts) + window[inside]
+    n = np.bincount(cell, minlength=m * len(starts)).reshape(m, len(starts))
+    s1 = np.bincount(cell, weights=vx_mm_per_s[inside], minlength=m * len(starts)).reshape(m, len(starts))
+    second = starts >= n_frames / 2
+    num = den = 0.0
+    series = []
+    for k in range(m):
+        have = n[k] > 0
+        y, half = s1[k, have] / n[k, have], second[have]
+        if (~half).sum() < min_windows or half.sum() < min_windows:
+            continue
+        dev = y - np.where(half, y[half].mean(), y[~half].mean())
+        num += float(np.sum(dev[1:] * dev[:-1] * (half[1:] == half[:-1])))
+        den += float(np.sum(dev * dev))
+        series.append((y[~half], y[half]))
+    if not series:
         return True, 1.0
-    se1 = p1["std"][ok] / np.sqrt(p1["n"][ok])
-    se2 = p2["std"][ok] / np.sqrt(p2["n"][ok])
-    chi2 = float(np.sum((p1["vx"][ok] - p2["vx"][ok]) ** 2 / np.maximum(se1 ** 2 + se2 ** 2, 1e-12)))
-    p = float(chdtrc(ok.sum(), chi2))  # chi-square survival function
+    n_min = min(min(len(a), len(b)) for a, b in series)
+    # the lag-one autocorrelation about a mean of n points reads low by ~(1 + 3 r) / n (Kendall)
+    r_raw = num / den if den > 0 else 0.0
+    r = min(max((r_raw * n_min + 1) / (n_min - 3), 0.0), 0.95)
+    z2 = 0.0
+    for a, b in series:
+        var = 0.0
+        for y in (a, b):
+            f = min(_mean_variance_factor(len(y), r), 0.9 * len(y))
+            var += np.sum((y - y.mean()) ** 2) / (len(y) - f) * f / len(y)
+        z2 += (a.mean() - b.mean()) ** 2 / max(var, 1e-12)
+    p = float(chdtrc(len(series), z2))
     return p > alpha, p

@@ -15,16 +15,17 @@ porthole rule of appendix A); highlights are motion-blurred over the shutter; il
 the camera adds noise.  If ``[drum] omega_rpm`` and ``centre_px`` are given, the bed (z < -R) also
 turns rigidly about the drum axis (the layer's velocities are lab-frame velocities).
 
-The free surface follows the pipeline's definition (z = 0 lies d/2 above the height where the
-density of bead centres falls to half its mean in the layer): each row stands for a slab of the
-continuous density one row spacing thick, so the top row's centres sit (d + a_layer)/2 below z = 0.
+The free surface is the top of the topmost beads: the top row's centres sit d/2 below z = 0 (their
+fluctuations reflected there, as under a lid), so the density of bead centres steps from its layer value to zero at z = -d/2, and the pipeline's
+definition (z = 0 lies d/2 above the height where that density falls to half its mean in the
+layer) reads z = 0 here, as it does on the independent renderer's disordered packing.
 
 :func:`render` writes ``frames/frame_NNNNN.png``, ``scene.toml`` and ``truth.h5``.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -116,7 +117,7 @@ def build_packing(p: SliceRender, d: float, px: float, rng: np.random.Generator)
     a_layer = p.layer_row_spacing_d * d
     a_bed = math.sqrt(3) / 2 * d
     rows = []
-    z = -(d + a_layer) / 2
+    z = -d / 2  # the top row's centres: the tops of its beads are the free surface
     while z > z_lo:
         rows.append(z)
         z -= a_layer if z - a_layer > -p.R_mm else a_bed
@@ -138,10 +139,35 @@ def build_packing(p: SliceRender, d: float, px: float, rng: np.random.Generator)
             x0.append(xv)
             zz.append(np.full(xv.size, zv))
             front.append(np.full(xv.size, fr))
-            bed.append(np.full(xv.size, in_bed))
+            bed.append(np.full(xv.size, zv < -p.R_mm))  # a bead below -R is in the bed
     zz = np.concatenate(zz)
     return Packing(np.concatenate(x0), zz, model_velocity(zz, p), np.concatenate(front), np.concatenate(bed),
                    (x_lo, x_hi))
+
+
+POSITION_RELAX_FRAMES = 20.0  # position fluctuations relax back to the row over ~20 frames
+
+
+def height_fluctuation_mm(fluct_mm_per_s: np.ndarray, fps: float, fluct_frames: float,
+                          relax_frames: float) -> np.ndarray:
+    """Stationary RMS (mm) of a bead's position fluctuation about its row.
+
+    Per frame xi <- c xi + dv dt with c = 1 - 1/relax_frames, and dv an AR(1) velocity of RMS
+    ``fluct_mm_per_s`` and coefficient a = exp(-1/fluct_frames):
+    Var(xi) = dt^2 s^2 (1 + a c) / ((1 - c^2)(1 - a c)).
+    """
+    c, a, dt = 1 - 1 / relax_frames, math.exp(-1 / fluct_frames), 1 / fps
+    return np.asarray(fluct_mm_per_s) * dt * math.sqrt((1 + a * c) / ((1 - c * c) * (1 - a * c)))
+
+
+def reflected_mean_mm(z_mm: np.ndarray, sigma_mm: np.ndarray, lid_mm: float) -> np.ndarray:
+    """Mean of N(z, sigma^2) reflected at ``lid_mm`` (values above it mirrored below it)."""
+    from scipy.stats import norm
+
+    z, s = np.asarray(z_mm, float), np.maximum(np.asarray(sigma_mm, float), 1e-12)
+    u = (z - lid_mm) / s
+    excess = (z - lid_mm) * norm.cdf(u) + s * norm.pdf(u)  # E[(Z - lid)+]
+    return z - 2 * excess
 
 
 class SliceMovie:
@@ -163,8 +189,13 @@ class SliceMovie:
         self.gain = illumination_field((p.height_px, p.width_px), p.illumination)
         rel = np.clip(self.pack.u_mm_per_s / model_velocity(np.array([0.0]), p)[0], 0.0, 1.0)
         self.fluct_rms = p.fluct_mm_per_s * rel
+        # the lid reflects the top row's height fluctuations and so lowers its mean height: those
+        # beads move with the model's velocity at their mean height, as every other bead does
+        sigma_z = height_fluctuation_mm(self.fluct_rms, fps, p.fluct_frames, POSITION_RELAX_FRAMES)
+        z_mean = reflected_mean_mm(self.pack.z_mm, sigma_z, -diameter_mm / 2)
+        self.pack = replace(self.pack, u_mm_per_s=model_velocity(z_mean, p))
         self.dv = self.rng.normal(0, 1, (n, 2)) * self.fluct_rms[:, None]
-        self.xi = np.zeros((n, 2))
+        self.xi = self.rng.normal(0, 1, (n, 2)) * sigma_z[:, None]  # fluctuations start in their steady state
         bright = np.where(self.pack.front, 1.0, p.back_brightness)
         self.amp = p.peak_grey * bright * np.clip(1 + p.brightness_spread * self.rng.normal(0, 1, n), 0.5, 1.3)
         self.sigma = p.sigma_px * np.where(self.pack.front, 1.0, 0.85)
@@ -172,6 +203,13 @@ class SliceMovie:
         self.hop = p.hop_per_s / fps * rel  # layer beads hop, the bed hardly
         self.omega = 0.0 if omega_rpm is None else omega_rpm * 2 * math.pi / 60
         self.centre_mm = None if centre_px is None else np.array([centre_px[0] * pixel_size_mm, -centre_px[1] * pixel_size_mm])
+
+    def height_mm(self, xi: np.ndarray) -> np.ndarray:
+        """(n,) heights z (mm) of the centres: row height plus fluctuation, reflected at the lid
+        z = -d/2, so no centre rises above it and the bead tops never cross the free surface."""
+        z = self.pack.z_mm + xi[:, 1]
+        lid = -self.d / 2
+        return np.where(z > lid, 2 * lid - z, z)
 
     def positions_mm(self, t_s: float, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lab positions (n, 2) (X right, Y up, mm) at time t and the wrap count of each bead."""
@@ -181,7 +219,7 @@ class SliceMovie:
         xu = pk.x0_mm + pk.u_mm_per_s * t_s + xi[:, 0] - x_lo
         wraps = np.floor(xu / length)
         x = x_lo + xu - wraps * length
-        z = pk.z_mm + xi[:, 1]
+        z = self.height_mm(xi)
         lab = self.origin + x[:, None] * self.ex + z[:, None] * self.ez
         if self.omega and self.centre_mm is not None:
             a = self.omega * t_s
@@ -207,7 +245,7 @@ class SliceMovie:
     def __iter__(self):
         p, dt = self.p, 1.0 / self.fps
         a = math.exp(-1.0 / p.fluct_frames)
-        relax = 1.0 / 20.0  # position fluctuations relax over ~20 frames: beads stay in their rows
+        relax = 1.0 / POSITION_RELAX_FRAMES  # beads stay in their rows
         for k in range(p.n_frames):
             t = k * dt
             lab, wraps = self.positions_mm(t, self.xi)
@@ -224,7 +262,7 @@ class SliceMovie:
                                 None if blur is None else (blur[0][show], blur[1][show]))
             image = camera(signal, self.gain, p.background_grey, p.noise_grey, self.rng, p.bit_depth)
             truth = {"id": np.arange(self.n) + self.n * wraps, "x_px": x_px, "y_px": y_px,
-                     "visible": show, "front": self.pack.front, "z_mm": self.pack.z_mm + self.xi[:, 1]}
+                     "visible": show, "front": self.pack.front, "z_mm": self.height_mm(self.xi)}
             yield image, truth
             # advance the fluctuations (OU velocity, relaxing position) and the hopping
             self.xi = self.xi * (1 - relax) + self.dv * dt

@@ -4,7 +4,8 @@ import math
 import numpy as np
 from scipy import stats
 
-from pipeline.profiles import (centre_density, clip_polygon, free_surface, polygon_area, strip_areas,
+from pipeline.profiles import (centre_density, clip_polygon, free_surface, half_density_height, polygon_area,
+                               strip_areas,
                                velocity_profile, volume_fraction)
 
 
@@ -18,21 +19,44 @@ def test_strip_areas_of_a_rotated_rectangle_sum_to_its_area():
     assert np.isclose(polygon_area(clip_polygon(rect, 10.0, 13.0)), 300.0)
 
 
+RECT = np.array([[0, -40], [100, -40], [100, 10], [0, 10]], float)
+
+
 def test_free_surface_is_half_a_bead_above_the_half_density_step():
     rng = np.random.default_rng(0)
-    d = 3.0
-    rect = np.array([[0, -40], [100, -40], [100, 10], [0, 10]], float)
-    n_frames = 50
-    z_top = -1.5  # centres uniform below -d/2: the surface is at 0
-    z = rng.uniform(-40, z_top, 200 * n_frames)
-    zg, dens = centre_density(z, n_frames, rect, d)
-    assert abs(free_surface(zg, dens, d) - 0.0) < 0.1
-    # a comb of rows spaced a: each row stands for a slab a thick, so the step is half a spacing up
-    a = 3.3
-    rows = z_top - a / 2 - a * np.arange(12)
+    d, n_frames = 3.0, 50
+    z = rng.uniform(-40, -1.5, 200 * n_frames)  # centres uniform below -d/2: the surface is at 0
+    assert abs(free_surface(z, n_frames, RECT, d)) < 0.05
+
+
+def test_free_surface_is_not_lifted_by_a_dense_top_sheet():
+    # as under any wall, the topmost centres crowd into a sheet just below -d/2 (six times the
+    # layer's density over 0.2 mm); smoothing over d/2 alone would read the surface ~0.5 mm high
+    rng = np.random.default_rng(1)
+    d, n_frames = 3.0, 50
+    bulk = rng.uniform(-40, -1.5, 200 * n_frames)
+    sheet = rng.uniform(-1.7, -1.5, int(200 * n_frames * 0.2 / 38.5 * 5))
+    z = np.concatenate([bulk, sheet])
+    assert abs(free_surface(z, n_frames, RECT, d)) < 0.05
+    zg, dens = centre_density(z, n_frames, RECT, d)
+    z_half, _ = half_density_height(zg, dens, d)
+    assert z_half + d / 2 > 0.3  # what the coarse pass alone would say
+
+
+def test_free_surface_of_rows_under_a_lid_and_of_a_smooth_edge():
+    rng = np.random.default_rng(2)
+    d, n_frames, a = 3.0, 50, 3.3
+    # rows spaced a, the top row's centres at -d/2 with fluctuations reflected there
+    rows = -d / 2 - a * np.arange(12)
     z = np.repeat(rows, 40 * n_frames) + rng.normal(0, 0.15, rows.size * 40 * n_frames)
-    zg, dens = centre_density(z, n_frames, rect, d)
-    assert abs(free_surface(zg, dens, d) - 0.0) < 0.15
+    z = np.where(z > -d / 2, -d - z, z)
+    assert abs(free_surface(z, n_frames, RECT, d)) < 0.1
+    # a smooth edge: the density ramps down linearly over one d, reaching half its value at -2 mm
+    per_mm = 200 / 37.5
+    ramp = -2.5 + rng.triangular(0, 0, 1, int(per_mm * 0.5 * n_frames))
+    z = np.concatenate([rng.uniform(-40, -2.5, 200 * n_frames), ramp])
+    half_point = -2.0
+    assert abs(free_surface(z, n_frames, RECT, d) - (half_point + d / 2)) < 0.1
 
 
 def test_volume_fraction_counts_visible_centres():

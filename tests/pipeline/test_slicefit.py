@@ -33,11 +33,29 @@ def test_rotation_is_removed_below_the_interface():
     assert abs(raw.lambda_creep_mm - 7.6) > 1.0  # without the subtraction the creep is wrong
 
 
-def test_halves_agree_detects_a_change():
-    rng = np.random.default_rng(5)
-    n = np.full(5, 400)
-    p1 = {"n": n, "vx": np.full(5, 100.0), "std": np.full(5, 10.0)}
-    p2 = {"n": n, "vx": 100 + rng.normal(0, 10 / np.sqrt(400) * np.sqrt(2), 5), "std": np.full(5, 10.0)}
-    assert halves_agree(p1, p2)[0]
-    p3 = dict(p2, vx=p2["vx"] + 5.0)
-    assert not halves_agree(p1, p3)[0]
+def _persistent_tracks(rng, shift_mm_per_s: float = 0.0, n_frames: int = 400):
+    """Track windows of a movie with correlated windows, as in a real one: 300 places in the view,
+    each holding a bead with its own velocity offset (15 mm/s RMS) that is replaced by another bead
+    after ~60 frames on average; windows of ten frames; the second half may be shifted."""
+    places, n_win = 300, n_frames // 10
+    z_place = rng.uniform(-15, 0, places)
+    keep = np.exp(-10 / 60)
+    offset = np.empty((n_win, places))
+    offset[0] = rng.normal(0, 15, places)
+    for k in range(1, n_win):
+        offset[k] = keep * offset[k - 1] + np.sqrt(1 - keep ** 2) * rng.normal(0, 15, places)
+    t = np.repeat(np.arange(n_win) * 10, places)
+    z = np.tile(z_place, n_win)
+    v = 34 * (z + 12) + offset.ravel() + rng.normal(0, 3, t.size) + np.where(t >= n_frames / 2, shift_mm_per_s, 0)
+    return z, v, t
+
+
+def test_halves_agree_with_correlated_tracks_and_detects_a_change():
+    edges = np.arange(-15.0, 0.1, 3.0)
+    agree = [halves_agree(*_persistent_tracks(np.random.default_rng(s)), edges, 400)[0] for s in range(20)]
+    # counting tracks as independent calls ~10 % of these unsteady at the 1 % level (measured over
+    # 40 seeds); with the correlation of successive windows taken into account ~5 %
+    assert sum(agree) >= 18
+    for seed in range(5):  # a change of 8 mm/s between the halves is caught
+        z, v, t = _persistent_tracks(np.random.default_rng(seed), shift_mm_per_s=8.0)
+        assert not halves_agree(z, v, t, edges, 400)[0]

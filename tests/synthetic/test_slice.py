@@ -38,7 +38,7 @@ def test_packing_has_the_layer_and_the_bed():
     rng = np.random.default_rng(0)
     pk = build_packing(p, 3.0, 0.227, rng)
     top = pk.z_mm.max()
-    assert np.isclose(top, -(3.0 + p.layer_row_spacing_d * 3.0) / 2)  # the free-surface convention
+    assert np.isclose(top, -3.0 / 2)  # the free surface is the top of the topmost beads
     assert np.all(pk.bed == (pk.z_mm < -p.R_mm))
     assert np.all(pk.u_mm_per_s[pk.bed] <= p.v_creep_mm_per_s + 1e-12)
 
