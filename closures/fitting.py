@@ -182,8 +182,22 @@ class ScenarioFit:
     d_msq_mm2_hi: float = float("nan")
 
 
+def smooth_errors(x: np.ndarray, size_mm: np.ndarray, n_boot: int, rng: np.random.Generator) -> np.ndarray:
+    """(n_boot, N) random smooth errors along x of rms ``size_mm`` (mm): a random quadratic per replicate.
+
+    a0 + a1 P1(t) + a2 P2(t) with t = x mapped onto [-1, 1], Legendre polynomials P1, P2 and
+    a_j ~ N(0, 1) / sqrt(1 / (2 j + 1) * 3) so that the mean square over t is size^2 on average:
+    an offset, a tilt and a bow of the whole profile, the shapes a biased interface gives.
+    """
+    t = 2.0 * (x - x.min()) / max(float(np.ptp(x)), 1e-12) - 1.0
+    basis = np.stack([np.ones_like(t), t, 0.5 * (3.0 * t * t - 1.0)])  # mean squares 1, 1/3, 1/5
+    scale = 1.0 / np.sqrt(np.array([1.0, 1.0 / 3.0, 1.0 / 5.0]) * 3.0)
+    a = rng.standard_normal((n_boot, 3)) * scale
+    return (a @ basis) * size_mm[None, :]
+
+
 def fit_scenarios(x_mm, R_mm, theta_rad, q_mm2_per_s, valid, *, min_contrast: float = 0.02,
-                  n_boot: int = 1000, seed: int = 0) -> ScenarioFit:
+                  R_sys_mm=0.0, n_boot: int = 1000, seed: int = 0) -> ScenarioFit:
     """Fit scenarios (a) q = p R^2 and (b) q = p R^2 sqrt(sin theta) to the measured R(x).
 
     As in the paper (fig. 9b), each scenario predicts R_th(x) from the flow rate q(x) and p is
@@ -196,10 +210,17 @@ def fit_scenarios(x_mm, R_mm, theta_rad, q_mm2_per_s, valid, *, min_contrast: fl
     1. the slope must vary: (sin theta)^(-1/4), the ratio of the shapes of the two predictions,
        must spread by at least ``min_contrast`` (5th to 95th percentile over its median) along
        the points used; on a straight chord it does not spread at all;
-    2. the difference must be significant: the 95 % moving-block bootstrap interval of
-       rms_a^2 - rms_b^2 (both p refitted on every resample) must exclude 0.
+    2. the difference must be significant: the 95 % bootstrap interval of rms_a^2 - rms_b^2
+       (both p refitted on every resample) must exclude 0.  Each replicate resamples moving
+       blocks of points (the random, locally correlated error) and adds a random smooth error of
+       rms ``R_sys_mm`` along the whole profile (:func:`smooth_errors`: offset, tilt, bow), the
+       systematic error of a measured interface, which is correlated over the whole layer and
+       which no resampling of the points can reveal.  A tilt of R by a millimetre or two across
+       one half of the drum looks like the slope dependence of (b); with its size stated, the fit
+       says "undecided" instead of picking the wrong scenario confidently.
 
-    Then ``best`` is the scenario with the smaller RMS residual.
+    Then ``best`` is the scenario with the smaller RMS residual.  The p intervals include the
+    systematic error too.
 
     Parameters
     ----------
@@ -210,6 +231,9 @@ def fit_scenarios(x_mm, R_mm, theta_rad, q_mm2_per_s, valid, *, min_contrast: fl
     valid : (N,) bool, where R was measured.
     min_contrast : float
         Smallest slope contrast at which the scenarios count as distinguishable.
+    R_sys_mm : float or (N,) array
+        Systematic uncertainty of the measured R (mm, one sigma), smooth along the layer; 0 for
+        profiles whose errors are purely random.
     n_boot, seed : bootstrap replicates and seed.
 
     Raises
@@ -238,6 +262,11 @@ def fit_scenarios(x_mm, R_mm, theta_rad, q_mm2_per_s, valid, *, min_contrast: fl
     block = max(block_length(e_a), block_length(e_b))
     idx = block_bootstrap_indices(Ru.size, block, n_boot, rng)
     Rb, gab, gbb = Ru[idx], ga[idx], gb[idx]
+    sys_mm = np.broadcast_to(np.asarray(R_sys_mm, dtype=float), R.shape)[used]
+    if not np.all(np.isfinite(sys_mm) & (sys_mm >= 0)):
+        raise InputError("fit_scenarios: R_sys_mm must be finite and >= 0")
+    if np.any(sys_mm > 0):  # the same smooth error on the original points, carried by the resample
+        Rb = Rb + np.take_along_axis(smooth_errors(x[used], sys_mm, n_boot, rng), idx, axis=1)
     ca_s = (gab * Rb).sum(1) / (gab ** 2).sum(1)
     cb_s = (gbb * Rb).sum(1) / (gbb ** 2).sum(1)
     d_s = np.mean((Rb - ca_s[:, None] * gab) ** 2 - (Rb - cb_s[:, None] * gbb) ** 2, axis=1)
@@ -586,7 +615,7 @@ class DrumClosures:
 
 def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_per_s: float, *,
              slope_tol_deg: float = 1.5, bin_deg: float = 1.0, min_contrast: float = 0.02,
-             n_boot: int = 1000, seed: int = 0) -> DrumClosures:
+             R_sys_mm=0.0, n_boot: int = 1000, seed: int = 0) -> DrumClosures:
     """All closure fits of sections IV-V on one drum profile.
 
     q from the exact integral (needs no view of P) drives the scenario fits; where P is in view,
@@ -603,7 +632,7 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
     gamma_dot_per_s : shear rate from a slice result or the config (1/s).
     slope_tol_deg : L_Omega is the longest run whose slope stays within +- this (deg).
     bin_deg : slope bin width of the F1/F2 fit (deg).
-    min_contrast : see :func:`fit_scenarios`.
+    min_contrast, R_sys_mm : see :func:`fit_scenarios` (R_sys_mm: scalar or one per profile point).
     n_boot, seed : bootstrap replicates and seed (every interval is reproducible).
 
     Raises
@@ -626,7 +655,8 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
         agreement = float(np.max(np.abs(q_int - q)) / np.max(q))
         log.info("eq. 6 integrated from P agrees with its exact integral to %.2g of max q", agreement)
 
-    scen = fit_scenarios(x, R, th, q, curv.valid, min_contrast=min_contrast, n_boot=n_boot, seed=seed)
+    scen = fit_scenarios(x, R, th, q, curv.valid, min_contrast=min_contrast, R_sys_mm=R_sys_mm,
+                         n_boot=n_boot, seed=seed)
     log.info("scenario a: p = %.3g +- %.2g /s, rms %.3g mm; b: p = %.3g +- %.2g /s, rms %.3g mm; best: %s (%s)",
              scen.p_a_per_s, scen.p_a_per_s_ci95, scen.rms_a_mm, scen.p_b_per_s, scen.p_b_per_s_ci95,
              scen.rms_b_mm, scen.best, scen.reason)

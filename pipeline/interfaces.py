@@ -625,8 +625,10 @@ def extract_interfaces(src, geom: ViewGeometry, settings: ExtractSettings, *, be
         from tqdm import tqdm
         it = tqdm(it, desc=f"interfaces {where}", unit="burst")
     rects = [(0, r1 - r0, 0, c1 - c0)]  # the parts of the crop compared; the layer's band after burst 0
+    # the last k frames, carried from one burst into the next: every frame of a burst is compared
+    # with its lag (a fresh ring per burst would leave k of its B frames uncompared, fewer flags)
+    ring: deque = deque(maxlen=k)
     for b in it:
-        ring: deque = deque(maxlen=k)
         flags = np.zeros((r1 - r0, c1 - c0), np.uint8)
         pieces = [(y0, y1, x0, x1, [shift_warp(M, x0, y0) for M in warps]) for y0, y1, x0, x1 in rects]
         for i in range(b * B, (b + 1) * B):

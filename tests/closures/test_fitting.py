@@ -152,6 +152,28 @@ def test_undecided_when_the_difference_is_not_significant():
     assert s.d_msq_mm2_lo <= 0 <= s.d_msq_mm2_hi
 
 
+def test_a_stated_systematic_tilt_makes_a_wrong_choice_undecided():
+    """A (b) profile tilted by +-1.5 mm across the layer (what a biased interface does on one half)
+    fits (a) better; with that systematic size stated the fit is never confidently wrong."""
+    rng = np.random.default_rng(5)
+    x = np.linspace(0, 200, 400)
+    theta = np.radians(np.linspace(58, 44, x.size))  # one right half at 6 rpm
+    q = 9000.0 * np.sin(np.pi * (x + 15) / 430)
+    R_b = np.sqrt(q / (14.0 * np.sqrt(np.sin(theta))))
+    R = R_b + 1.5 * (1 - 2 * x / x[-1]) + rng.normal(0, 0.2, x.size)
+    blind = fit_scenarios(x, R, theta, q, np.ones(x.size, bool), n_boot=N_BOOT)
+    assert blind.best == "a"  # confidently wrong without the systematic error
+    told = fit_scenarios(x, R, theta, q, np.ones(x.size, bool), R_sys_mm=1.5, n_boot=N_BOOT)
+    assert told.best == "undecided" and "not significant" in told.reason
+    assert told.p_b_per_s_ci95 > blind.p_b_per_s_ci95
+    wide = np.radians(np.linspace(58, 5, x.size))  # the whole drum: the slope varies a lot
+    R_wide = np.sqrt(q / (14.0 * np.sqrt(np.sin(wide)))) + rng.normal(0, 0.2, x.size)
+    clean = fit_scenarios(x, R_wide, wide, q, np.ones(x.size, bool), R_sys_mm=0.3, n_boot=N_BOOT)
+    assert clean.best == "b"  # a stated error still lets a strongly varying slope decide
+    with pytest.raises(InputError, match="R_sys_mm"):
+        fit_scenarios(x, R, theta, q, np.ones(x.size, bool), R_sys_mm=-1.0, n_boot=N_BOOT)
+
+
 def test_scenario_fit_refuses_an_empty_layer():
     x = np.linspace(0, 1, 20)
     with pytest.raises(InputError, match="no layer"):
