@@ -7,7 +7,7 @@ themselves (one per track window), so the layer is resolved finer than one bead:
 1. a first interface from the profile (where the linear part of the top layers reaches zero);
 2. repeat until R stops moving: a straight-line least-squares fit of v_x against z over the tracks
    in -R + d/2 < z (away from the kink at the interface) gives gamma_dot and the intercept a; a
-   weighted exponential fit of the layer means below -R (layers one d wide starting at the
+   weighted exponential fit of the trimmed layer means below -R (layers one d wide starting at the
    interface, down to the measurement floor: the first layer whose mean is below 3 standard errors)
    gives v_c and lambda; R = (a - v_c) / gamma_dot.
 
@@ -67,8 +67,35 @@ def binned_means(z: np.ndarray, v: np.ndarray, edges: np.ndarray) -> tuple[np.nd
     return zm, mean, se, n
 
 
+def trimmed_binned_means(z: np.ndarray, v: np.ndarray, edges: np.ndarray, cut: float = 0.1
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """As :func:`binned_means`, with the mean of v trimmed by ``cut`` at each end per bin.
+
+    The standard error is the Tukey-McLaughlin one: the winsorised standard deviation over
+    (1 - 2 cut) sqrt(n).  Bins with fewer than five values get NaN.
+    """
+    idx = np.digitize(z, edges) - 1
+    m = len(edges) - 1
+    zm, mean, se = (np.full(m, np.nan) for _ in range(3))
+    n = np.bincount(idx[(idx >= 0) & (idx < m)], minlength=m).astype(float)
+    for i in np.flatnonzero(n >= 5):
+        sel = idx == i
+        vs = np.sort(v[sel])
+        k = int(cut * vs.size)
+        lo, hi = vs[k], vs[vs.size - 1 - k]
+        mean[i] = vs[k:vs.size - k].mean()
+        zm[i] = z[sel].mean()
+        se[i] = np.clip(vs, lo, hi).std(ddof=1) / ((1 - 2 * k / vs.size) * math.sqrt(vs.size))
+    return zm, mean, se, n
+
+
 def creep_fit(z: np.ndarray, v: np.ndarray, R: float, d: float) -> tuple[float, float, np.ndarray, float, tuple[float, float]]:
     """Weighted exponential fit v = v_c exp((z + R) / lambda) of the layer means below -R.
+
+    The layer means are trimmed by 10 % at each end: a few mm/s of creep sit under track
+    velocities whose spread is ten times larger and whose tails are not symmetric (beads of the
+    flowing layer just above the interface, the odd wrong link), and a plain mean of them put
+    lambda 20-26 % low on independently rendered movies (trimmed: within 5 %).
 
     Returns (v_c, lambda, covariance, floor, (z_lo, z_hi)).
     """
@@ -76,7 +103,7 @@ def creep_fit(z: np.ndarray, v: np.ndarray, R: float, d: float) -> tuple[float, 
     edges = -R - d * np.arange(int(math.ceil((-R - zmin) / d)) + 1)[::-1]
     if len(edges) < 3:
         raise ValueError("the view holds too little of the bed below the layer to fit the creep")
-    zm, mean, se, n = binned_means(z, v, edges)
+    zm, mean, se, n = trimmed_binned_means(z, v, edges)
     # from the interface down, stop at the first layer below the measurement floor
     order = np.arange(len(mean))[::-1]
     use = []
