@@ -36,6 +36,11 @@ CASES = {  # p: the true closure coefficient; best: the scenario the fit should 
     "6rpm-curved-b-both": {"drum": {"omega_rpm": 6.0}, "render": {"interface": "curved", "scenario": "b",
                                                                    "half": "both"},
                            "p": 14.0, "best": "b"},
+    # one half of a (b) movie: the slope varies too little against H's lag bias; "b" or "undecided",
+    # never "a" (the zero-lag check, docs/drum.md)
+    "6rpm-curved-b-right": {"drum": {"omega_rpm": 6.0}, "render": {"interface": "curved", "scenario": "b",
+                                                                    "half": "right"},
+                            "p": 14.0, "best": "b", "accept": ("b", "undecided")},
     # movies of the same kind from synthetic.independent (another renderer, written separately)
     "independent-3rpm-left": {"independent": {"omega_rpm": 3.0, "half": "left", "p_per_s": 13.0},
                               "p": 13.0, "best": "undecided"},
@@ -168,13 +173,15 @@ def bench_stage(out: Path, bursts: int) -> list[dict]:
     s = res.closures.scenarios
     case = CASES[out.name]
     p = s.p_b_per_s if case["best"] == "b" else s.p_a_per_s
+    lag = f"lag {res.profiles.lag_frames}/{res.profiles.lag2_frames}, single-lag best {res.closures.best_single_lag}"
     return [
-        {"stage": "drum", "case": out.name, "setting": f"{out.name} bursts={bursts}", "seconds": dt, "error_name": "R rms mm",
+        {"stage": "drum", "case": out.name, "setting": f"{out.name} bursts={bursts} ({lag})", "seconds": dt,
+         "error_name": "R rms mm",
          "error": rms(dR), "default": bursts == 20},
         {"stage": "drum", "case": out.name, "setting": f"{out.name} p={p:.2f} (true {case['p']}) best={s.best} "
                                      f"(expected {case['best']})", "seconds": dt,
          "error_name": "|p rel. error|", "error": abs(p / case["p"] - 1), "default": bursts == 20,
-         "best_ok": s.best == case["best"] or (case["best"] == "undecided" and s.best != "b")},
+         "best_ok": s.best in case.get("accept", (case["best"],)) or (case["best"] == "undecided" and s.best != "b")},
     ]
 
 

@@ -28,6 +28,7 @@ bootstrap is seeded.
 from __future__ import annotations
 
 import logging
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -595,7 +596,9 @@ class DrumClosures:
     not in view).  Arrays along the profile (one length with the Curvilinear): x_mm,
     q_mm2_per_s (exact), q_integrated_mm2_per_s (NaN without P), R_a_mm, R_b_mm,
     F_per_rho_mm2_per_s2 (paper), F_per_rho_fitted_p_mm2_per_s2.  F1F2 (paper's convention) and
-    F1F2_fitted_p per slope bin.
+    F1F2_fitted_p per slope bin.  ``scenarios_zero_lag``: the scenario fit of the profile
+    extrapolated to zero lag (None if not made) and ``best_single_lag`` the verdict before the
+    check of :func:`check_zero_lag` ("" without it).
     """
 
     scenarios: ScenarioFit
@@ -611,11 +614,46 @@ class DrumClosures:
     q_integrated_mm2_per_s: np.ndarray = field(repr=False)
     F_per_rho_mm2_per_s2: np.ndarray = field(repr=False)
     F_per_rho_fitted_p_mm2_per_s2: np.ndarray = field(repr=False)
+    scenarios_zero_lag: ScenarioFit | None = field(default=None, repr=False)
+    best_single_lag: str = ""
+
+
+def check_zero_lag(scen: ScenarioFit, scen0: ScenarioFit) -> ScenarioFit:
+    """The scenario verdict, checked against the profile extrapolated to zero lag.
+
+    H measured from frame differences k apart carries a bias linear in k that tilts R across a
+    half drum by as much as (a) and (b) differ there (docs/drum.md); ``scen0`` is the fit of R
+    from H0 = 2 H(k) - H(2k), where that part cancels (but a lag-independent bias does not, and
+    the extrapolation doubles the noise, so p and R are taken from ``scen``).
+
+    - If ``scen0`` itself tells the scenarios apart (its own significance test passed), its
+      verdict is kept: the lag cannot have made it.
+    - Otherwise the verdict of ``scen`` stands if ``scen0`` favours the same scenario (its
+      rms_a^2 - rms_b^2 has the same sign); if not, the lag made it, and it becomes "undecided".
+    """
+    if scen0.best in ("a", "b"):
+        if scen0.best == scen.best:
+            return scen
+        return dataclasses.replace(
+            scen, best=scen0.best,
+            reason=(f"the profile extrapolated to zero lag tells the scenarios apart ({scen0.reason}); "
+                    f"the lag-{'' if scen.best == 'undecided' else 'biased '}fit alone says {scen.best!r}"))
+    if scen.best == "undecided":
+        return scen
+    favoured0 = "a" if scen0.d_msq_mm2 < 0 else "b"
+    if favoured0 == scen.best:
+        return scen
+    return dataclasses.replace(
+        scen, best="undecided",
+        reason=(f"the fit alone says {scen.best!r} but the profile extrapolated to zero lag favours "
+                f"{favoured0!r} (rms_a^2 - rms_b^2 = {scen0.d_msq_mm2:.3g} mm^2): the verdict depends "
+                "on the lag's bias of H"))
 
 
 def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_per_s: float, *,
              slope_tol_deg: float = 1.5, bin_deg: float = 1.0, min_contrast: float = 0.02,
-             R_sys_mm=0.0, n_boot: int = 1000, seed: int = 0) -> DrumClosures:
+             R_sys_mm=0.0, n_boot: int = 1000, seed: int = 0,
+             curv_zero_lag: Curvilinear | None = None) -> DrumClosures:
     """All closure fits of sections IV-V on one drum profile.
 
     q from the exact integral (needs no view of P) drives the scenario fits; where P is in view,
@@ -634,6 +672,9 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
     bin_deg : slope bin width of the F1/F2 fit (deg).
     min_contrast, R_sys_mm : see :func:`fit_scenarios` (R_sys_mm: scalar or one per profile point).
     n_boot, seed : bootstrap replicates and seed (every interval is reproducible).
+    curv_zero_lag : the same profile with H extrapolated to zero lag
+        (:func:`pipeline.interfaces.extrapolate_lag`), or None; with it the scenario verdict must
+        survive :func:`check_zero_lag`.
 
     Raises
     ------
@@ -657,6 +698,18 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
 
     scen = fit_scenarios(x, R, th, q, curv.valid, min_contrast=min_contrast, R_sys_mm=R_sys_mm,
                          n_boot=n_boot, seed=seed)
+    scen0, best_single = None, ""
+    if curv_zero_lag is not None:
+        c0 = curv_zero_lag
+        q0 = flow_rate_exact(c0.X_mm, c0.H_mm, omega, radius_mm)
+        try:
+            scen0 = fit_scenarios(c0.x_mm, c0.R_mm, c0.theta_rad, q0, c0.valid, min_contrast=min_contrast,
+                                  R_sys_mm=0.0, n_boot=n_boot, seed=seed)
+        except InputError as exc:  # too few points: no check possible, no verdict either
+            log.info("zero-lag profile not fitted (%s)", exc)
+        best_single = scen.best
+        scen = check_zero_lag(scen, scen0) if scen0 is not None else dataclasses.replace(
+            scen, best="undecided", reason="the profile extrapolated to zero lag could not be fitted")
     log.info("scenario a: p = %.3g +- %.2g /s, rms %.3g mm; b: p = %.3g +- %.2g /s, rms %.3g mm; best: %s (%s)",
              scen.p_a_per_s, scen.p_a_per_s_ci95, scen.rms_a_mm, scen.p_b_per_s, scen.p_b_per_s_ci95,
              scen.rms_b_mm, scen.best, scen.reason)
@@ -673,6 +726,7 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
                        mu=mu_eta.mu_fitted_p, bin_deg=bin_deg, n_boot=n_boot, seed=seed)
     return DrumClosures(scenarios=scen, mu_eta=mu_eta, slope_range=lomega, F1F2=f12,
                         F1F2_fitted_p=f12_fit, gamma_dot_per_s=float(gamma_dot_per_s),
+                        scenarios_zero_lag=scen0, best_single_lag=best_single,
                         omega_rpm=float(omega_rpm), x_mm=x, q_mm2_per_s=q,
                         q_integrated_mm2_per_s=q_int, q_agreement=agreement,
                         F_per_rho_mm2_per_s2=F_paper, F_per_rho_fitted_p_mm2_per_s2=F_fit)
@@ -703,6 +757,13 @@ def write_closures(group, dc: DrumClosures) -> None:
              "L_omega_x_start_mm": dc.slope_range.x_start_mm,
              "L_omega_x_end_mm": dc.slope_range.x_end_mm,
              "L_omega_theta_deg": dc.slope_range.theta_deg}
+    if dc.best_single_lag:
+        attrs["best_single_lag"] = dc.best_single_lag
+    s0 = dc.scenarios_zero_lag
+    if s0 is not None:
+        write_fitted(group, "p_a_zero_lag_per_s", s0.p_a_per_s, s0.p_a_per_s_ci95)
+        write_fitted(group, "p_b_zero_lag_per_s", s0.p_b_per_s, s0.p_b_per_s_ci95)
+        attrs.update(best_zero_lag=s0.best, rms_a_zero_lag_mm=s0.rms_a_mm, rms_b_zero_lag_mm=s0.rms_b_mm)
     for k, v in attrs.items():
         group.attrs[k] = v
     write(group, "x_mm", dc.x_mm, "mm")

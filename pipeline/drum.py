@@ -16,6 +16,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -29,7 +30,7 @@ from .errors import ConfigError, InputError
 from .frames import ReadAhead, open_frames
 from .h5out import write
 from .interfaces import ExtractSettings, Profiles, ViewGeometry, check_axis, extract_interfaces, \
-    find_axis, frame_stats, stitch
+    extrapolate_lag, find_axis, frame_stats, lag_bias_rms_mm, stitch
 from .scene import Scene, scene_views
 
 log = logging.getLogger("drumflow")
@@ -218,18 +219,34 @@ def analyse_drum(scene: Scene, progress: bool = False) -> DrumResult:
     # the rim margin keeps the last interface points a bead or so from the wall: P still counts as seen
     px = scene.scene.pixel_size_mm
     margin_mm = scene.interfaces.rim_margin_px * px if scene.interfaces.rim_margin_px > 0 else scene.beads.diameter_mm
-    Xb, Hb, Sb = block_average(prof, max(1, int(round(scene.beads.diameter_mm / px))))
-    curv = curvilinear(Xb, Hb, Sb, radius_mm=radius_mm,
-                       omega_sign=1.0 if omega_rpm > 0 else -1.0, smoothing=smoothing,
-                       wall_tol_mm=margin_mm + 2 * scene.beads.diameter_mm,
-                       max_theta_std_deg=scene.interfaces.max_theta_std_deg)
+    block = max(1, int(round(scene.beads.diameter_mm / px)))
+
+    def appendix_c(p: Profiles):
+        return curvilinear(*block_average(p, block), radius_mm=radius_mm,
+                           omega_sign=1.0 if omega_rpm > 0 else -1.0, smoothing=smoothing,
+                           wall_tol_mm=margin_mm + 2 * scene.beads.diameter_mm,
+                           max_theta_std_deg=scene.interfaces.max_theta_std_deg)
+
+    curv = appendix_c(prof)
+    # the same with H extrapolated to zero lag: only to check the scenario verdict (fit_drum)
+    prof0, curv0 = extrapolate_lag(prof), None
+    if prof0 is not None:
+        try:
+            curv0 = appendix_c(prof0)
+        except InputError as exc:
+            log.warning("the profile extrapolated to zero lag has no appendix C profile (%s)", exc)
     q = flow_rate_exact(curv.X_mm, curv.H_mm, omega_rpm * RPM, radius_mm)
     timing["curvilinear"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     c = scene.closure
     closures = fit_drum(curv, omega_rpm, radius_mm, gamma_dot, slope_tol_deg=c.slope_tol_deg,
-                        bin_deg=c.bin_deg, n_boot=c.n_boot, seed=c.seed)
+                        bin_deg=c.bin_deg, n_boot=c.n_boot, seed=c.seed, curv_zero_lag=curv0)
+    if prof0 is not None and curv0 is None and closures.scenarios.best != "undecided":
+        closures = dataclasses.replace(
+            closures, best_single_lag=closures.scenarios.best, scenarios=dataclasses.replace(
+                closures.scenarios, best="undecided",
+                reason="the profile extrapolated to zero lag could not be analysed: no check of the verdict"))
     timing["closures"] = time.perf_counter() - t0
     return DrumResult(profiles=prof, curv=curv, q_mm2_per_s=q, closures=closures, views=infos,
                       gamma_dot_per_s=gamma_dot, gamma_dot_source=gamma_src, omega_rpm=omega_rpm,
@@ -240,7 +257,8 @@ def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
     """Write issue 3's layout; return the groups written.
 
     ``/interfaces``: X_mm, H_mm, S_mm, H_std_mm, S_std_mm (one length, NaN where not seen), attrs
-    n_bursts, omega_rpm, radius_mm and per view its frames, centre_px, axis_from_rim, threshold,
+    n_bursts, omega_rpm, radius_mm, lag_frames, lag2_frames, H_lag_bias_rms_mm (rms of
+    H(2k) - H(k)), H_zero_lag_mm (2 H(k) - H(2k)) when extracted, and per view its frames, centre_px, axis_from_rim, threshold,
     highlight_radius_px.  ``/interfaces/curvilinear``: x_mm, X_mm, H_mm, theta_deg, R_mm,
     q_mm2_per_s, valid; attrs x0_X_mm, x0_H_mm, x0_kind.  ``/closures``: see
     :func:`closures.fitting.write_closures`, plus gamma_dot_source.
@@ -259,6 +277,11 @@ def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
     g.attrs["omega_rpm"] = result.omega_rpm
     g.attrs["radius_mm"] = result.radius_mm
     g.attrs["n_views"] = len(result.views)
+    g.attrs["lag_frames"] = p.lag_frames
+    g.attrs["lag2_frames"] = p.lag2_frames  # 0: no second lag (no zero-lag check)
+    g.attrs["H_lag_bias_rms_mm"] = lag_bias_rms_mm(p)
+    if p.H_lag2_mm is not None:
+        write(g, "H_zero_lag_mm", 2.0 * p.H_mm - p.H_lag2_mm, "mm")
     for i, v in enumerate(result.views):
         g.attrs[f"view{i}_frames"] = v.frames
         g.attrs[f"view{i}_centre_px"] = np.asarray(v.centre_px)

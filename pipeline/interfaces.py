@@ -92,6 +92,8 @@ class ExtractSettings:
     compensate_rotation: bool = True
     min_bursts: int = 0
     highlight_radius_px: float = 0.0
+    lag_check: bool = True  # also extract H with lag 2k in the same pass (:func:`extrapolate_lag`)
+    lag_check_every: int = 2  # ... in every n-th burst (the speed of the stage)
 
 
 @dataclass(frozen=True)
@@ -101,6 +103,8 @@ class Profiles:
     ``H_bursts_mm`` / ``S_bursts_mm`` are the per-burst profiles, shape (n_bursts, n);
     ``threshold`` the difference threshold at a highlight's grey level, ``centre_px`` the axis used,
     ``highlight_radius_px`` the reach removed from the edges, ``lag_frames`` the comparison lag.
+    ``H_lag2_mm``: H from comparisons at twice the lag (``lag2_frames``, in a band about the
+    interface; None when not extracted), for :func:`extrapolate_lag`.
     """
     X_mm: np.ndarray
     H_mm: np.ndarray
@@ -114,6 +118,8 @@ class Profiles:
     S_bursts_mm: np.ndarray | None = None
     highlight_radius_px: float = 0.0
     lag_frames: int = 0
+    H_lag2_mm: np.ndarray | None = None
+    lag2_frames: int = 0
 
 
 # --------------------------------------------------------------------------------------------
@@ -411,6 +417,20 @@ def band_rects(region: np.ndarray, margin_px: float, strip: int = 32) -> list[tu
     return rects
 
 
+def lower_edge_band(region: np.ndarray, up_px: float, down_px: float) -> np.ndarray:
+    """Pixels from ``up_px`` above to ``down_px`` below the region's lowest pixel, per column (bool).
+
+    Where the lag-2k comparisons are made: only H is wanted from them, and the layer's lower edge
+    moves little from burst to burst.  ``up_px`` covers the closing disc (a closed pixel at the edge
+    depends on flags up to one disc diameter above it).
+    """
+    rows_n = region.shape[0]
+    has = region.any(axis=0)
+    bottom = rows_n - 1 - np.argmax(region[::-1], axis=0)
+    rr = np.arange(rows_n)[:, None]
+    return has[None, :] & (rr >= bottom[None, :] - up_px) & (rr <= bottom[None, :] + down_px)
+
+
 def auto_lag(geom: ViewGeometry) -> int:
     """The default comparison lag: 8 frames at 3 rpm and 250 Hz, scaled as fps / sqrt(|Omega|).
 
@@ -605,18 +625,28 @@ def extract_interfaces(src, geom: ViewGeometry, settings: ExtractSettings, *, be
     crop = (r0, c0)
     valid = valid_full[r0:r1, c0:c1]
     size = (c1 - c0, r1 - r0)
-    # the bed turned forward by k frames (frame i - k onto frame i) and back (frame i onto i - k)
-    warps = [rotation_warp(geom, k, crop), rotation_warp(geom, -k, crop)] if s.compensate_rotation else []
-    for M in warps:  # pixels whose turned source lies outside the frame are not compared
-        inside = cv2.warpAffine(np.full((r1 - r0, c1 - c0), 255, np.uint8), M, size,
-                                flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        valid = valid & cv2.erode(inside, np.ones((5, 5), np.uint8)).astype(bool)
+    # the second lag 2k (same pass, same ring) measures the bias linear in the lag; the ring of
+    # 2k frames must run within the movie's bursts, so 2k < B
+    lags = [k, 2 * k] if s.lag_check and 2 * k < B else [k]
+    # per lag, the bed turned forward (frame i - lag onto frame i) and back (frame i onto i - lag)
+    warps_of = [[rotation_warp(geom, L, crop), rotation_warp(geom, -L, crop)] if s.compensate_rotation else []
+                for L in lags]
+    warps = warps_of[0]
+    valid_of = []  # per lag: pixels whose turned sources lie inside the frame (others are not compared)
+    for W in warps_of:
+        v = valid
+        for M in W:
+            inside = cv2.warpAffine(np.full((r1 - r0, c1 - c0), 255, np.uint8), M, size,
+                                    flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            v = v & cv2.erode(inside, np.ones((5, 5), np.uint8)).astype(bool)
+        valid_of.append(v)
+    valid = valid_of[0]
     t = s.tolerance_px
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * t + 1, 2 * t + 1)) if t > 0 else None
     close_px = s.closing_px if s.closing_px > 0 else int(round(3 * bead_px)) | 1
     closing = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px))
-    H_b = np.full((n_bursts, shape[1]), np.nan)
-    S_b = np.full((n_bursts, shape[1]), np.nan)
+    H_b = np.full((len(lags), n_bursts, shape[1]), np.nan)
+    S_b = np.full((len(lags), n_bursts, shape[1]), np.nan)
     threshold = s.threshold if s.threshold > 0 else None
     report_level = 0.0
     offset_px = s.highlight_radius_px
@@ -624,21 +654,25 @@ def extract_interfaces(src, geom: ViewGeometry, settings: ExtractSettings, *, be
     if progress:
         from tqdm import tqdm
         it = tqdm(it, desc=f"interfaces {where}", unit="burst")
-    rects = [(0, r1 - r0, 0, c1 - c0)]  # the parts of the crop compared; the layer's band after burst 0
-    # the last k frames, carried from one burst into the next: every frame of a burst is compared
-    # with its lag (a fresh ring per burst would leave k of its B frames uncompared, fewer flags)
-    ring: deque = deque(maxlen=k)
+    # the parts of the crop compared, per lag: for lag k the whole crop in burst 0, then the layer's
+    # band; for lag 2k (only H is wanted) a band about burst 0's interface, from burst 1 on
+    rects_of = [[(0, r1 - r0, 0, c1 - c0)]] + [[] for _ in lags[1:]]
+    # the last 2k (or k) frames, carried from one burst into the next: every frame of a burst is
+    # compared with its lag (a fresh ring per burst would leave k of its B frames uncompared)
+    ring: deque = deque(maxlen=lags[-1])
     for b in it:
-        flags = np.zeros((r1 - r0, c1 - c0), np.uint8)
-        pieces = [(y0, y1, x0, x1, [shift_warp(M, x0, y0) for M in warps]) for y0, y1, x0, x1 in rects]
+        flags = np.zeros((len(lags), r1 - r0, c1 - c0), np.uint8)
+        active = [j == 0 or b % s.lag_check_every == 1 % s.lag_check_every for j in range(len(lags))]
+        pieces_of = [[(y0, y1, x0, x1, [shift_warp(M, x0, y0) for M in W]) for y0, y1, x0, x1 in rects]
+                     if on else [] for rects, W, on in zip(rects_of, warps_of, active)]
         for i in range(b * B, (b + 1) * B):
             cur = np.ascontiguousarray(src.get_frame(i)[r0:r1, c0:c1])
             if cur.dtype not in (np.uint8, np.uint16):
                 cur = cur.astype(np.float32)
-            if len(ring) == k:
-                prev = ring[0]
+            if len(ring) >= k:
+                prev = ring[-k]
                 if threshold is None or offset_px <= 0:
-                    prev_w = cv2.warpAffine(prev, warps[0], size, flags=INTERPOLATION,
+                    prev_w = cv2.warpAffine(prev, warps_of[0][0], size, flags=INTERPOLATION,
                                             borderMode=cv2.BORDER_REPLICATE) if warps else prev
                     if threshold is None:
                         threshold = noise_threshold(prev_w, cur, valid)
@@ -648,26 +682,55 @@ def extract_interfaces(src, geom: ViewGeometry, settings: ExtractSettings, *, be
                     if offset_px <= 0:
                         offset_px = highlight_radius(cur, valid, threshold, bead_px)
                         log.debug("%s: highlight radius %.2f px", where, offset_px)
-                for y0, y1, x0, x1, Ms in pieces:
-                    flags[y0:y1, x0:x1] |= compare_turned(prev, cur, Ms, (x0, y0, x1, y1), threshold, kernel)
+                for j, L in enumerate(lags):
+                    if len(ring) < L:
+                        continue
+                    for y0, y1, x0, x1, Ms in pieces_of[j]:
+                        flags[j, y0:y1, x0:x1] |= compare_turned(ring[-L], cur, Ms, (x0, y0, x1, y1),
+                                                                 threshold, kernel)
             ring.append(cur)
-        region = layer_region(flags, valid, closing)
-        if region is None or region.sum() < 4 * bead_px * bead_px:
+        regions = [layer_region(f, v, closing) if pieces else None
+                   for f, v, pieces in zip(flags, valid_of, pieces_of)]
+        if regions[0] is None or regions[0].sum() < 4 * bead_px * bead_px:
             continue
-        density = float(flags[region].mean())
-        log.debug("%s: burst %d: layer of %d px, %.0f %% flagged", where, b, region.sum(), 100 * density)
+        density = float(flags[0][regions[0]].mean())
+        log.debug("%s: burst %d: layer of %d px, %.0f %% flagged", where, b, regions[0].sum(), 100 * density)
         if density < MIN_FLAGGED:  # isolated flags (noise) merged by the closing are not a layer
             continue
-        if len(rects) == 1 and b < n_bursts - 1:
-            rects = band_rects(region, 4 * bead_px)
-            keep = np.zeros_like(valid)
-            for y0, y1, x0, x1 in rects:
-                keep[y0:y1, x0:x1] = True
-            valid = valid & keep  # an edge reaching the band's border is not a profile point
-        H_b[b], S_b[b] = column_edges(region, valid, crop, shape[1], geom)
-    prof = average_bursts(H_b, S_b, geom, shape[1], threshold_at(threshold, report_level), s.min_bursts, where)
+        if len(rects_of[0]) == 1 and b < n_bursts - 1:
+            bands = [band_rects(regions[0], 4 * bead_px)]
+            bands += [band_rects(lower_edge_band(regions[0], 3 * bead_px, 2 * bead_px), 0, strip=16)] * (len(lags) - 1)
+            for j, rects in enumerate(bands):
+                keep = np.zeros_like(valid)
+                for y0, y1, x0, x1 in rects:
+                    keep[y0:y1, x0:x1] = True
+                valid_of[j] = valid_of[j] & keep  # an edge reaching the band's border is not a profile point
+            rects_of = bands
+            valid = valid_of[0]
+        for j, region in enumerate(regions):
+            if region is not None:
+                H_b[j, b], S_b[j, b] = column_edges(region, valid_of[j], crop, shape[1], geom)
+    level = threshold_at(threshold, report_level)
+    prof = average_bursts(H_b[0], S_b[0], geom, shape[1], level, s.min_bursts, where)
     prof = dataclasses.replace(prof, lag_frames=k)
+    if len(lags) > 1:
+        prof = dataclasses.replace(prof, H_lag2_mm=prof.H_mm + lag_difference(H_b[1], H_b[0]),
+                                   lag2_frames=lags[1])
     return remove_highlight_offset(prof, offset_px * geom.pixel_size_mm, bead_px)
+
+
+def lag_difference(H2_b: np.ndarray, H_b: np.ndarray) -> np.ndarray:
+    """H(2k) - H(k) per column (mm), averaged over the bursts that have both (n_bursts, n) -> (n,).
+
+    Taken burst by burst, so that the layer's own burst-to-burst changes cancel; a column needs
+    half of the bursts that measured H(2k) anywhere (NaN otherwise).
+    """
+    d = H2_b - H_b
+    n = np.sum(np.isfinite(d), axis=0)
+    need = max(1, (int(np.sum(np.isfinite(H2_b).any(axis=1))) + 1) // 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.where(n >= need, np.nanmean(d, axis=0), np.nan)
 
 
 def nan_smooth(y: np.ndarray, window: int) -> np.ndarray:
@@ -697,6 +760,8 @@ def remove_highlight_offset(prof: Profiles, offset_mm: float, bead_px: float) ->
         fields[name] = Z + sign * shift
         bursts = getattr(prof, name.replace("_mm", "_bursts_mm"))
         fields[name.replace("_mm", "_bursts_mm")] = bursts + sign * shift[None, :]
+        if name == "H_mm" and prof.H_lag2_mm is not None:
+            fields["H_lag2_mm"] = prof.H_lag2_mm + shift
     return dataclasses.replace(prof, highlight_radius_px=offset_mm / (prof.X_mm[1] - prof.X_mm[0]), **fields)
 
 
@@ -750,7 +815,11 @@ def stitch(views: list[Profiles], pixel_size_mm: float) -> Profiles:
     hi = max(np.nanmax(v.X_mm) for v in views)
     X = lo + pixel_size_mm * np.arange(int(math.floor((hi - lo) / pixel_size_mm)) + 1)
     fields = {}
-    for name in ("H_mm", "S_mm", "H_std_mm", "S_std_mm"):
+    names = ["H_mm", "S_mm", "H_std_mm", "S_std_mm"]
+    if all(v.H_lag2_mm is not None for v in views):
+        names.append("H_lag2_mm")
+        fields["lag2_frames"] = views[0].lag2_frames
+    for name in names:
         stack = np.stack([resample(v.X_mm, getattr(v, name), X) for v in views])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
@@ -759,4 +828,31 @@ def stitch(views: list[Profiles], pixel_size_mm: float) -> Profiles:
             else:
                 fields[name] = np.where(np.isfinite(stack).any(0), np.nanmean(stack, axis=0), np.nan)
     return Profiles(X_mm=X, n_bursts=min(v.n_bursts for v in views), threshold=views[0].threshold,
-                    centre_px=views[0].centre_px, **fields)
+                    centre_px=views[0].centre_px, lag_frames=views[0].lag_frames, **fields)
+
+
+def extrapolate_lag(prof: Profiles) -> Profiles | None:
+    """H extrapolated to zero lag: H0 = 2 H(k) - H(2k) (Richardson, first order in the lag).
+
+    The part of H's bias linear in the lag k (bed beads crossing the interface during the lag,
+    flagged up to |Omega| |w| k / fps below it where the bed feeds the layer, above it where the
+    layer deposits) cancels; a bias independent of the lag (the slowest flowing beads above the
+    interface, ~ +1.5 mm) stays, uncompensated by the first, so H0 is *less* accurate than H(k) on
+    the whole (docs/drum.md): it serves only to check that a scenario verdict is not made by the
+    lag's tilt.  S (its lag bias is a few tenths of a mm) is kept from lag k.  None without the
+    lag-2k profiles.
+    """
+    if prof.H_lag2_mm is None:
+        return None
+    return dataclasses.replace(prof, H_mm=2.0 * prof.H_mm - prof.H_lag2_mm, H_lag2_mm=None,
+                               H_bursts_mm=None, S_bursts_mm=None)
+
+
+def lag_bias_rms_mm(prof: Profiles) -> float:
+    """RMS over the seen columns of H(k) - H0 = H(2k) - H(k) (mm): the lag-linear bias of H(k)
+    as the two lags measure it; NaN without the lag-2k profile."""
+    if prof.H_lag2_mm is None:
+        return float("nan")
+    d = prof.H_lag2_mm - prof.H_mm
+    d = d[np.isfinite(d)]
+    return float(np.sqrt(np.mean(d ** 2))) if d.size else float("nan")

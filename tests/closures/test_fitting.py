@@ -2,11 +2,13 @@
 of profiles made with the slope law, F1/F2 of eq. 21, the slice relations of eqs. 11-12."""
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import sys
 from pathlib import Path
 
 import h5py
+
 import numpy as np
 import pytest
 
@@ -172,6 +174,39 @@ def test_a_stated_systematic_tilt_makes_a_wrong_choice_undecided():
     assert clean.best == "b"  # a stated error still lets a strongly varying slope decide
     with pytest.raises(InputError, match="R_sys_mm"):
         fit_scenarios(x, R, theta, q, np.ones(x.size, bool), R_sys_mm=-1.0, n_boot=N_BOOT)
+
+
+def test_zero_lag_check_undoes_a_verdict_made_by_the_lag():
+    """The tilted (b) profile above fits (a) significantly; the same profile without the tilt (what
+    extrapolating H to zero lag gives) says (b): that verdict is kept; had it only leaned to (b),
+    the verdict would become undecided.  A verdict the zero-lag profile favours too is left."""
+    from closures.fitting import check_zero_lag
+
+    rng = np.random.default_rng(5)
+    x = np.linspace(0, 200, 400)
+    theta = np.radians(np.linspace(58, 44, x.size))
+    q = 9000.0 * np.sin(np.pi * (x + 15) / 430)
+    R_b = np.sqrt(q / (14.0 * np.sqrt(np.sin(theta))))
+    noise = rng.normal(0, 0.2, x.size)
+    ones = np.ones(x.size, bool)
+    tilted = fit_scenarios(x, R_b + 1.5 * (1 - 2 * x / x[-1]) + noise, theta, q, ones, n_boot=N_BOOT)
+    zero_lag = fit_scenarios(x, R_b + 2 * noise, theta, q, ones, n_boot=N_BOOT)
+    assert tilted.best == "a" and zero_lag.best == "b"
+    # the zero-lag fit tells them apart on its own: its verdict is kept
+    checked = check_zero_lag(tilted, zero_lag)
+    assert checked.best == "b" and "zero lag" in checked.reason
+    assert checked.p_a_per_s == tilted.p_a_per_s  # p stays the lag-k fit's
+    # it only leans to (b), not significantly: the lag-k verdict is dropped, not replaced
+    leaning = dataclasses.replace(zero_lag, best="undecided")
+    checked = check_zero_lag(tilted, leaning)
+    assert checked.best == "undecided" and "zero lag" in checked.reason
+    assert check_zero_lag(zero_lag, zero_lag).best == zero_lag.best
+    R_a = np.sqrt(q / 14.0)
+    fit_a = fit_scenarios(x, R_a + noise, theta, q, ones, n_boot=N_BOOT)
+    assert fit_a.best == "a" and check_zero_lag(fit_a, fit_a).best == "a"
+    undecided = dataclasses.replace(fit_a, best="undecided")
+    assert check_zero_lag(undecided, leaning).best == "undecided"
+    assert check_zero_lag(undecided, zero_lag).best == "b"
 
 
 def test_scenario_fit_refuses_an_empty_layer():

@@ -99,6 +99,11 @@ def test_write_drum_layout(straight3, tmp_path):
         for name in ("p_a_per_s", "p_b_per_s", "mu", "eta_per_m", "mu_fitted_p", "eta_fitted_p_per_m"):
             assert name in cl and name + "_ci95" in cl
         assert cl["best"] in ("a", "b", "undecided") and "rms_a_mm" in cl and "rms_b_mm" in cl
+        ia = f["interfaces"].attrs  # the second lag and the zero-lag check of the scenario verdict
+        assert (ia["lag_frames"], ia["lag2_frames"]) == (8, 16) and ia["H_lag_bias_rms_mm"] > 0
+        assert f["interfaces/H_zero_lag_mm"].shape == f["interfaces/H_mm"].shape
+        assert cl["best_single_lag"] in ("a", "b", "undecided") and cl["best_zero_lag"] in ("a", "b", "undecided")
+        assert "p_a_zero_lag_per_s_ci95" in cl and "p_b_zero_lag_per_s_ci95" in cl
         for name in ("theta_deg", "F1_mm_per_s", "F2_per_mm_per_s"):
             assert "units" in f["closures/F1F2"][name].attrs
         q = cur["q_mm2_per_s"][()]

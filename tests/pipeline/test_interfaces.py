@@ -162,3 +162,28 @@ def test_stitch_averages_the_overlap_and_keeps_gaps():
     assert np.allclose(out.H_mm[only_right], line(out.X_mm[only_right], 1.0), atol=1e-9)
     assert np.all(np.isnan(out.H_mm[(out.X_mm > 31) & (out.X_mm < 34)]))
     assert np.allclose(out.S_mm[np.isfinite(out.S_mm)], line(out.X_mm[np.isfinite(out.S_mm)], 20.0), atol=1e-9)
+
+
+def test_second_lag_measures_the_lag_bias_without_changing_lag_k(right3):
+    """H from lag 2k (same pass) reads lower where the bed feeds the layer, by about |Omega| w k / fps
+    more, growing towards the top point P; the lag-k profiles are exactly those without the check."""
+    import dataclasses
+
+    from pipeline.interfaces import extrapolate_lag, lag_bias_rms_mm
+
+    src, geom, truth = view_of(right3)
+    prof = extract_interfaces(src, geom, SETTINGS, bead_px=BEAD_PX)
+    alone = extract_interfaces(src, geom, dataclasses.replace(SETTINGS, lag_check=False), bead_px=BEAD_PX)
+    assert (prof.lag_frames, prof.lag2_frames) == (8, 16) and alone.H_lag2_mm is None
+    assert np.array_equal(prof.H_mm, alone.H_mm, equal_nan=True)
+    assert np.array_equal(prof.S_mm, alone.S_mm, equal_nan=True)
+    d = prof.H_lag2_mm - prof.H_mm
+    X = prof.X_mm
+    near_centre = np.nanmean(d[(X > 0) & (X < 50)])
+    near_P = np.nanmean(d[(X > 150) & (X < 200)])
+    bound = abs(geom.omega_rad_s) * 200.0 * prof.lag_frames / geom.fps  # |Omega| w k / fps at w = 200 mm
+    assert -1.5 * bound < near_P < -0.5 and near_P < near_centre - 1.0
+    zero = extrapolate_lag(prof)
+    assert np.allclose(zero.H_mm, 2 * prof.H_mm - prof.H_lag2_mm, equal_nan=True)
+    assert np.array_equal(zero.S_mm, prof.S_mm, equal_nan=True)
+    assert lag_bias_rms_mm(prof) > 0.5 and math.isnan(lag_bias_rms_mm(alone)) and extrapolate_lag(alone) is None
