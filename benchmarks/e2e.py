@@ -36,6 +36,17 @@ def run_cli(args: list[str], repeat: int = 2) -> float:
     return best
 
 
+def peer_startup_seconds(repeat: int = 2) -> float:
+    """Wall time of a fresh Python process importing what a trackpy script needs (OpenCV, trackpy):
+    the peer's fixed cost, counted once, as ``drumflow run``'s own start-up is (best of ``repeat``)."""
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import cv2, trackpy"], check=True, capture_output=True)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
     """Rows for the end-to-end table and the lines of the goals summary."""
     from benchmarks.peers import trackpy_slice
@@ -75,11 +86,19 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
         t0 = time.perf_counter()
         analyse_slice(iter(frames), frames[0].shape, settings)
         t_ana = time.perf_counter() - t0
+        # trackpy from the same PNG files: decode, locate, link.  Its per-frame work is timed on m
+        # frames with trackpy already imported and scaled to n; its start-up (a fresh process
+        # importing it) is added once.  (Timing the import inside the m frames, as before, scaled
+        # trackpy's ~1.3 s import by n / m.)
+        import trackpy  # noqa: F401
+
         m = min(n, 200)
-        t0 = time.perf_counter()  # trackpy from the same PNG files: decode, locate, link
+        t0 = time.perf_counter()
         peer_frames = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in files[:m]]
         peer = trackpy_slice(peer_frames, settings)
-        t_tp = (time.perf_counter() - t0) * n / m
+        t_tp_frames = (time.perf_counter() - t0) * n / m
+        t_tp_start = peer_startup_seconds()
+        t_tp = t_tp_start + t_tp_frames
         tp_err = abs(peer.fit.gamma_dot_per_s / 34.0 - 1)
     rows += [
         {"stage": "end-to-end", "setting": "decode PNGs only (1 core)", "seconds": t_dec, "frames_per_s": n / t_dec,
@@ -92,7 +111,7 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
          "frames_per_s": n / t_update, "error_name": "gamma_dot rel", "error": g_err, "tradeoff": False},
         {"stage": "end-to-end", "setting": "analysis only, decoded frames", "seconds": t_ana, "frames_per_s": n / t_ana,
          "error_name": "gamma_dot rel", "error": g_err, "tradeoff": False},
-        {"stage": "end-to-end", "setting": f"trackpy decode+locate+link (x{n}/{m})", "seconds": t_tp,
+        {"stage": "end-to-end", "setting": f"trackpy start-up + decode+locate+link (x{n}/{m})", "seconds": t_tp,
          "frames_per_s": n / t_tp,
          "error_name": "gamma_dot rel", "error": tp_err},
     ]
@@ -102,8 +121,10 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
         f"start-up of {t_start:.2f} s (a 12-frame run): {t_run / t_dec:.2f}x decode; goal <= 1.3x decode + "
         f"start-up (<= 1 s) = {limit:.2f} s: {'ok' if t_run <= limit else 'NOT MET'}",
         f"analysis of decoded frames: {n / t_ana:.0f} frames/s on one core (goal >= 1000)",
-        f"trackpy decode+locate+link on the same files: {t_tp:.2f} s; drumflow run is {t_tp / t_run:.1f}x faster "
-        f"end to end (goal >= 10x), and {t_tp / t_ana:.0f}x on analysis alone",
+        f"trackpy decode+locate+link on the same files: {t_tp:.2f} s (start-up {t_tp_start:.2f} s + "
+        f"{t_tp_frames / n * 1e3:.1f} ms/frame, timed on {m}); drumflow run is {t_tp / t_run:.1f}x faster end to "
+        f"end (goal >= 10x: {'ok' if t_tp >= 10 * t_run else 'NOT MET'}), and {t_tp_frames / t_ana:.0f}x on "
+        f"analysis alone",
         f"skips: products off saves {t_run - t_lean:+.2f} s; --update after a fit change takes {t_update:.2f} s "
         f"instead of {t_run:.2f} s",
     ]
@@ -114,6 +135,7 @@ def bench_memory(quick: bool) -> tuple[list[dict], list[str]]:
     from benchmarks.memory import peak_mb_of
 
     short, long = (200, 1000) if quick else (500, 10000)
+    peak_mb_of(20)  # compiles what is not cached yet: compiling would inflate the first peak
     a, b = peak_mb_of(short), peak_mb_of(long)
     rows = [{"stage": "memory", "setting": f"{short} frames", "seconds": math.nan, "error_name": "peak MB", "error": a},
             {"stage": "memory", "setting": f"{long} frames", "seconds": math.nan, "error_name": "peak MB", "error": b}]

@@ -1,25 +1,36 @@
-"""Run one scene end to end and write its HDF5 output (used by ``drumflow run`` and ``batch``)."""
+"""Run one scene end to end and write its HDF5 output (used by ``drumflow run`` and ``batch``).
+
+Speed: a slice run starts decoding its frames (:func:`early_frames`, two threads) before it imports
+the analysis (numba, scipy, h5py: most of a run's fixed cost), so on two cores the decoding and the
+start-up overlap, and then the decoding and the analysis.
+"""
 from __future__ import annotations
 
+import dataclasses
+import functools
 import logging
 import time
 from pathlib import Path
 
 from .errors import InputError
-from .frames import open_frames, prefetch
-from .h5out import ColumnWriter, atomic_h5, check_target, write_root_attrs
+from .frames import ForkedDecoder, Prefetcher, decode_workers, frames_ahead, open_frames, prefetch
 from .scene import Scene
 
 log = logging.getLogger("drumflow")
 
 
-PREFETCH_MIN_FRAMES = 24  # below this, decoding ahead gains nothing
+PREFETCH_MIN_FRAMES = 24  # below this, decoding ahead gains nothing (once the analysis is imported)
 
 
 def frame_stream(source, progress: bool, desc: str, wanted=None):
     """The source's frames in order, decoded ahead in a thread for all but tiny movies; frames not
-    ``wanted`` are not decoded (None in their place)."""
-    if len(source) >= PREFETCH_MIN_FRAMES or wanted is not None:
+    ``wanted`` are not decoded (None in their place).  ``source`` may be a running :class:`Prefetcher`
+    or :class:`ForkedDecoder`."""
+    if isinstance(source, (Prefetcher, ForkedDecoder)):
+        if wanted is not None:
+            source.set_wanted(wanted)
+        frames = source
+    elif len(source) >= PREFETCH_MIN_FRAMES or wanted is not None:
         frames = prefetch(source, wanted=wanted)
     else:
         frames = iter(source)
@@ -30,18 +41,47 @@ def frame_stream(source, progress: bool, desc: str, wanted=None):
     return iter(tqdm(frames, total=len(source), desc=desc, unit="frame", leave=False))
 
 
-def run_slice(scene: Scene, f, progress: bool, steps: list | None = None,
-              previous: Path | None = None) -> tuple[list[str], dict, str]:
+LOCATE_THREADS = 2  # threads locating the frames of a run (the machine's two cores)
+
+
+@functools.cache
+def run_settings(settings, locate_threads: int):
+    """``settings`` (a :class:`pipeline.slice.SliceSettings`) with ``locate_threads``: how many threads
+    :func:`pipeline.slice.locate_frames` locates the frames in (the results do not depend on it)."""
+    return dataclasses.replace(settings, locate_threads=locate_threads)
+
+
+def early_frames(scene: Scene) -> Prefetcher | ForkedDecoder | None:
+    """Start decoding a slice scene's frames now, in the background (None for other scenes).
+
+    Called before the analysis is imported, so that the decoding overlaps the start-up: in a forked
+    child process for a directory of images (:class:`pipeline.frames.ForkedDecoder`: the imports
+    would starve decoding threads of the GIL), else in threads.  At most
+    :data:`pipeline.frames.AHEAD_BUDGET_MB` of decoded frames are held; the caller closes it.
+    """
+    if scene.scene.kind != "slice":
+        return None
+    source = open_frames(scene.frames_path)
+    if ForkedDecoder.usable(source):
+        return ForkedDecoder(source, ahead=frames_ahead(source))
+    return Prefetcher(source, ahead=frames_ahead(source), workers=decode_workers(source))
+
+
+def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previous: Path | None = None,
+              frames: Prefetcher | ForkedDecoder | None = None,
+              locate_threads: int = 1) -> tuple[list[str], dict, str]:
     """Analyse a slice scene into the open HDF5 file ``f``; returns (groups, timing, summary).
 
     With ``steps`` from :func:`pipeline.plan.plan` saying ``track: reuse``, the tracks, features and
-    centre histogram are taken from ``previous`` instead of the frames.
+    centre histogram are taken from ``previous`` instead of the frames.  ``frames``: the scene's
+    frames already being decoded (:func:`early_frames`); ``locate_threads``: threads locating them.
     """
     import h5py
 
+    from .h5out import ColumnWriter
     from .slice import analyse_slice, analyse_tracking, read_tracking, slice_settings, write_slice, write_tracking
 
-    settings = slice_settings(scene)
+    settings = run_settings(slice_settings(scene), locate_threads)
     actions = {s.stage: s.action for s in steps or []}
     groups: list[str] = []
     t0 = time.perf_counter()
@@ -54,7 +94,7 @@ def run_slice(scene: Scene, f, progress: bool, steps: list | None = None,
                     groups.append(name)
         res = analyse_tracking(tracking, settings)
     else:
-        source = open_frames(scene.frames_path)
+        source = frames.source if frames is not None else open_frames(scene.frames_path)
         if len(source) < settings.link.min_length:
             raise InputError(f"{scene.frames_path}: {len(source)} frames, too few to track "
                              f"(a track needs {settings.link.min_length})")
@@ -75,7 +115,8 @@ def run_slice(scene: Scene, f, progress: bool, steps: list | None = None,
         from .slice import needed_frames
 
         wanted = needed_frames(len(source), settings)
-        res = analyse_slice(frame_stream(source, progress, "slice", None if wanted.all() else wanted),
+        res = analyse_slice(frame_stream(frames if frames is not None else source, progress, "slice",
+                                         None if wanted.all() else wanted),
                             source.shape, settings, fsink, tsink)
         for writer in writers:
             writer.flush()
@@ -134,28 +175,31 @@ def warm_up(kinds: set[str]) -> None:
         drum_warm_up()
 
 
-def resolve_fps(scene: Scene) -> tuple[Scene, str]:
-    """Fill ``scene.fps`` from the camera file when the config omits it; returns (scene, "config"|"file")."""
+def resolve_fps(scene: Scene, source=None) -> tuple[Scene, str]:
+    """Fill ``scene.fps`` from the camera file when the config omits it; returns (scene, "config"|"file").
+
+    ``source``: the scene's frame source if already open."""
     from .scene import with_fps
 
     if scene.scene.fps is not None:
         return scene, "config"
-    source = open_frames(scene.frames_path)
+    source = source if source is not None else open_frames(scene.frames_path)
     fps = getattr(source, "fps", None)
     if not fps:
         raise InputError(f"scene.fps is not set and {scene.frames_path} carries no frame rate: give [scene] fps")
     return with_fps(scene, fps), "file"
 
 
-def write_frames_info(f, scene: Scene, fps_source: str) -> None:
-    """``/frames``: the frame rate used and where it came from, and the file's own time stamps if any."""
+def write_frames_info(f, scene: Scene, fps_source: str, source=None) -> None:
+    """``/frames``: the frame rate used and where it came from, and the file's own time stamps if any
+    (``source``: the scene's frame source if already open)."""
     from .h5out import write
 
     g = f.create_group("frames")
     g.attrs["fps"] = float(scene.scene.fps)
     g.attrs["fps_source"] = fps_source
     try:
-        source = open_frames(scene.frames_path)
+        source = source if source is not None else open_frames(scene.frames_path)
     except InputError:
         return
     g.attrs["n_frames"] = len(source)
@@ -165,18 +209,23 @@ def write_frames_info(f, scene: Scene, fps_source: str) -> None:
 
 
 def analyse_into(scene: Scene, f, *, progress: bool = False, steps: list | None = None,
-                 previous: Path | None = None) -> str:
+                 previous: Path | None = None, frames: Prefetcher | ForkedDecoder | None = None,
+                 locate_threads: int = 1) -> str:
     """Analyse ``scene`` into the open (writable) HDF5 file ``f``; returns the summary text.
 
     ``steps`` is the plan (:func:`pipeline.plan.plan`); ``previous`` the output whose reusable stages
     it names.  The file may be on disk or in memory (batch workers return the bytes to the parent).
+    ``frames``: the scene's frames already being decoded (:func:`early_frames`); the caller closes it.
+    ``locate_threads``: threads locating a slice's frames (1 where processes run scenes side by side).
     """
+    from .h5out import write_root_attrs
     from .plan import plan
 
-    scene, fps_source = resolve_fps(scene)
+    source = frames.source if frames is not None else None
+    scene, fps_source = resolve_fps(scene, source)
     steps = steps if steps is not None else plan(scene, Path("/nonexistent"), update=False)
     if scene.scene.kind == "slice":
-        groups, timing, summary = run_slice(scene, f, progress, steps, previous)
+        groups, timing, summary = run_slice(scene, f, progress, steps, previous, frames, locate_threads)
     else:
         from .drum import analyse_drum, write_drum
 
@@ -190,7 +239,7 @@ def analyse_into(scene: Scene, f, *, progress: bool = False, steps: list | None 
     t.attrs["units"] = "s"
     groups.append("timing")
     if scene.scene.kind == "slice":
-        write_frames_info(f, scene, fps_source)
+        write_frames_info(f, scene, fps_source, source)
         groups.append("frames")
     write_stages(f, steps, timing)
     write_root_attrs(f, config_text=scene.text, config_hash=scene.hash, source=str(scene.frames_path),
@@ -203,19 +252,34 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
     """Analyse ``scene`` and write ``out`` atomically; returns the printed summary.
 
     ``update``: reuse the stages of an existing ``out`` whose inputs and settings are unchanged
-    (the file is still rewritten atomically).
+    (the file is still rewritten atomically).  A slice scene's frames are decoded from the start, in
+    two threads, and located in :data:`LOCATE_THREADS`.
     """
-    from .plan import plan
+    from .h5out import check_target
 
     out = Path(out)
     update = update and out.exists()
-    steps = plan(scene, out, update)
-    if update:
-        force = True
-        if all(s.action in ("reuse", "skip") for s in steps):
-            return f"{out}: up to date (nothing to recompute)"
-    out = check_target(out, force)
-    with atomic_h5(out, force) as f:
-        summary = analyse_into(scene, f, progress=progress, steps=steps, previous=out if update else None)
+    if not update:
+        out = check_target(out, force)
+    # decode from now on, while the analysis is imported (an update may reuse the frames' stage)
+    frames = None if update else early_frames(scene)
+    try:
+        from .h5out import atomic_h5
+        from .plan import plan
+
+        steps = plan(scene, out, update)
+        if update:
+            force = True
+            if all(s.action in ("reuse", "skip") for s in steps):
+                return f"{out}: up to date (nothing to recompute)"
+            if any(s.stage == "track" and s.action == "run" for s in steps):
+                frames = early_frames(scene)
+        out = check_target(out, force)
+        with atomic_h5(out, force) as f:
+            summary = analyse_into(scene, f, progress=progress, steps=steps, previous=out if update else None,
+                                   frames=frames, locate_threads=LOCATE_THREADS)
+    finally:
+        if frames is not None:
+            frames.close()
     reused = [s.stage for s in steps if s.action == "reuse"]
     return summary + (f"\nreused: {', '.join(reused)}" if reused else "") + f"\nwritten {out}"

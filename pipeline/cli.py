@@ -24,7 +24,16 @@ COMMANDS = ["run", "locate", "render", "demo", "solve", "porthole", "bench", "ba
 log = logging.getLogger("drumflow")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_of(argv: list[str]) -> str | None:
+    """The command named in ``argv`` (its first word that is not an option), or None."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word if word in COMMANDS else None
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser with every command, or with command ``only`` alone (importing one module is faster)."""
     parser = argparse.ArgumentParser(
         prog="drumflow",
         description="Fast-camera analysis and Saint-Venant modelling of granular surface flows in a rotating drum.")
@@ -32,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("-q", "--quiet", action="count", default=0, help="print less (no progress bar)")
     common.add_argument("-v", "--verbose", action="count", default=0, help="print more")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
+    for name in [only] if only else COMMANDS:
         try:
             module = importlib.import_module(f"pipeline.commands.{name}")
         except ModuleNotFoundError as exc:
@@ -49,8 +58,36 @@ def setup_logging(args: argparse.Namespace) -> None:
     log.setLevel(max(level, logging.DEBUG))
 
 
+# Commands whose process may end without the interpreter's teardown once they have returned: their
+# output is complete (files closed and renamed, threads stopped), and unloading numba, LLVM and scipy
+# would only add ~0.2-0.3 s to every run.
+FAST_EXIT = {"run"}
+
+
+def exit_now(status: int) -> None:
+    """Flush what was printed and logged, and end the process at once (no atexit, no teardown)."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(status)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    """Run the command line ``argv``; None: the process's own, which a :data:`FAST_EXIT` command
+    then ends with :func:`exit_now` (callers passing ``argv`` get the status back)."""
+    own = argv is None
+    argv = sys.argv[1:] if own else list(argv)
+    status = run_command(argv)
+    if own and command_of(argv) in FAST_EXIT:
+        exit_now(status)
+    return status
+
+
+def run_command(argv: list[str]) -> int:
+    parser = build_parser(command_of(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -838,6 +838,13 @@ def full_spans(rows: int, cols: int) -> np.ndarray:
     return span
 
 
+def _running(reduce, a: np.ndarray, m: int) -> np.ndarray:
+    """``reduce`` (np.min or np.max) over the window a[i - m : i + m + 1], the ends repeated beyond
+    the array (scipy.ndimage's minimum/maximum_filter1d of size 2 m + 1, mode "nearest")."""
+    padded = np.pad(a, m, mode="edge")
+    return reduce(np.lib.stride_tricks.sliding_window_view(padded, 2 * m + 1), axis=1)
+
+
 def crop_spans(x_px: np.ndarray, y_px: np.ndarray, shape: tuple[int, int], margin_px: float) -> np.ndarray:
     """Row spans (rows, 2) [lo, hi) holding every given bead centre with ``margin_px`` to spare.
 
@@ -845,8 +852,6 @@ def crop_spans(x_px: np.ndarray, y_px: np.ndarray, shape: tuple[int, int], margi
     widened by ``margin_px``: the empty area beyond the free surface is left out.  Rows no centre
     reaches get an empty span.
     """
-    from scipy.ndimage import maximum_filter1d, minimum_filter1d
-
     rows, cols = shape
     m = int(math.ceil(margin_px))
     r = np.clip(np.rint(y_px).astype(np.int64), 0, rows - 1)
@@ -855,8 +860,8 @@ def crop_spans(x_px: np.ndarray, y_px: np.ndarray, shape: tuple[int, int], margi
     hi = np.full(rows, -m - 1, np.int64)
     np.minimum.at(lo, r, c)  # per row, the outermost centres; then spread over +- m rows
     np.maximum.at(hi, r, c)
-    lo = minimum_filter1d(lo, 2 * m + 1, mode="nearest") - m
-    hi = maximum_filter1d(hi, 2 * m + 1, mode="nearest") + m + 1
+    lo = _running(np.min, lo, m) - m
+    hi = _running(np.max, hi, m) + m + 1
     lo, hi = np.clip(lo, 0, cols), np.clip(hi, 0, cols)
     hi = np.maximum(hi, lo)
     return np.stack([lo, hi], 1)

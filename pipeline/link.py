@@ -27,10 +27,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:  # scipy is imported by the k-d tree reference only: the numba linker needs none
+    from scipy.spatial import cKDTree
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,8 @@ def start_links(a: np.ndarray, b: np.ndarray, c_tree: cKDTree, b_free: np.ndarra
     c_tree : k-d tree of frame k+2
     b_free : (nb,) bool, beads of frame k+1 not yet taken by a continuing track
     """
+    from scipy.spatial import cKDTree
+
     out = np.full(len(a), -1)
     if len(a) == 0 or len(b) == 0:
         return out
@@ -117,6 +122,8 @@ def link_window_kdtree(points: list[np.ndarray], settings: LinkSettings, first_f
     -------
     WindowTracks with the tracks of at least ``settings.min_length`` frames.
     """
+    from scipy.spatial import cKDTree
+
     w = len(points)
     trees = [cKDTree(p) if len(p) else cKDTree(np.zeros((0, 2))) for p in points]
     members = np.zeros((0, w), np.int64)

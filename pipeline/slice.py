@@ -53,6 +53,7 @@ class SliceSettings:
     omega_rpm: float | None
     centre_px: tuple[float, float] | None
     crop: bool = True
+    locate_threads: int = 1  # threads locate_frames locates in (a run option; results do not depend on it)
 
 
 def slice_settings(scene: Scene) -> SliceSettings:
@@ -310,24 +311,56 @@ def locate_frames(frames: Iterable[np.ndarray | None], shape: tuple[int, int], s
 
     With ``settings.crop`` each window is located only where the previous window had beads, widened
     by 2 d (:func:`pipeline.fastlocate.crop_spans`): the empty area above the free surface is skipped.
+    With ``settings.locate_threads`` > 1 (a run option; the results do not depend on it) the frames
+    from one window start to the next are located in that many threads (the kernels release the
+    GIL), the next ones while the caller links these.
     """
     from .fastlocate import crop_spans
 
     w = settings.link.window
     margin = 2 * settings.diameter_mm / settings.pixel_size_mm
     spans, window_pts = None, []
-    for k, frame in enumerate(frames):
-        if frame is None:
-            yield k, None
-            continue
-        if settings.crop and k % w == 0 and window_pts:
-            pts = np.concatenate(window_pts)
-            spans = crop_spans(pts[:, 0], pts[:, 1], shape, margin) if len(pts) else None
-            window_pts = []
-        feats = clock.run("locate", lambda: locate_frame(frame, settings, spans))
-        if settings.crop:
-            window_pts.append(np.stack([feats.x_px, feats.y_px], 1))
-        yield k, feats
+    threads = settings.locate_threads
+    if threads <= 1:
+        for k, frame in enumerate(frames):
+            if frame is None:
+                yield k, None
+                continue
+            if settings.crop and k % w == 0 and window_pts:
+                pts = np.concatenate(window_pts)
+                spans = crop_spans(pts[:, 0], pts[:, 1], shape, margin) if len(pts) else None
+                window_pts = []
+            feats = clock.run("locate", lambda: locate_frame(frame, settings, spans))
+            if settings.crop:
+                window_pts.append(np.stack([feats.x_px, feats.y_px], 1))
+            yield k, feats
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    def batches():  # runs of (k, frame) from one located window start to the next: they share a crop
+        batch = []
+        for k, frame in enumerate(frames):
+            if frame is not None and k % w == 0 and batch:
+                yield batch
+                batch = []
+            batch.append((k, frame))
+        if batch:
+            yield batch
+
+    with ThreadPoolExecutor(threads, thread_name_prefix="locate") as pool:
+        done: list = []
+        for batch in batches():
+            if settings.crop and window_pts:  # the crop of the batches before, as frame by frame
+                pts = np.concatenate(window_pts)
+                spans = crop_spans(pts[:, 0], pts[:, 1], shape, margin) if len(pts) else None
+                window_pts = []
+            running = [(k, None if frame is None else pool.submit(locate_frame, frame, settings, spans))
+                       for k, frame in batch]
+            yield from done  # the caller links the previous batch while this one is located
+            done = [(k, None if fut is None else clock.run("locate", fut.result)) for k, fut in running]
+            if settings.crop:
+                window_pts = [np.stack([f.x_px, f.y_px], 1) for _, f in done if f is not None]
+        yield from done
 
 
 def slice_stages(settings: SliceSettings, feature_sink=None, track_sink=None) -> list[Stage]:

@@ -102,3 +102,30 @@ def test_console_script_reports_without_traceback(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", str(tmp_path / "nothing.toml")],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "nothing.toml" in proc.stderr
+
+
+def test_only_the_command_run_is_imported_and_help_lists_every_command():
+    from pipeline.cli import COMMANDS, build_parser, command_of
+
+    assert command_of(["run", "x.toml", "-q"]) == "run" and command_of(["-h"]) is None
+    assert command_of(["nonsense", "run"]) is None  # an unknown word: the full parser reports it
+    one = build_parser("run")._subparsers._group_actions[0].choices
+    every = build_parser()._subparsers._group_actions[0].choices
+    assert list(one) == ["run"] and set(every) <= set(COMMANDS) and {"run", "render", "bench"} <= set(every)
+    proc = subprocess.run([sys.executable, "-c", "import sys; from pipeline.cli import build_parser; "
+                           "build_parser('run'); print(sorted(m for m in sys.modules if m.startswith(('h5py', "
+                           "'scipy', 'numba', 'pipeline.commands.'))))"], capture_output=True, text=True, check=True)
+    assert proc.stdout.strip() == "['pipeline.commands.run']"
+
+
+def test_a_run_process_ends_at_once_with_its_output_complete(movie, tmp_path):
+    """``run`` ends its process without the interpreter's teardown: stdout, the log and the file
+    must all be complete and the status kept."""
+    out = tmp_path / "fast.h5"
+    cmd = [sys.executable, "-m", "pipeline.cli", "run", str(movie), "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.rstrip().endswith(f"written {out}") and "gamma_dot" in proc.stdout
+    with h5py.File(out) as f:
+        assert f.attrs["products"].endswith("frames") and len(f["features/x_px"]) > 0
+    proc = subprocess.run(cmd, capture_output=True, text=True)  # exists: status 2, the message flushed
+    assert proc.returncode == 2 and "exists" in proc.stderr

@@ -196,6 +196,27 @@ def test_crop_spans_keep_every_bead_of_the_frames_they_come_from(frames):
     np.testing.assert_array_equal(full_spans(3, 7), [[0, 7]] * 3)
 
 
+def test_crop_spans_spread_each_row_over_the_margin_like_a_min_max_filter():
+    """Row r's span covers the centres within m rows of r (scipy.ndimage's minimum/maximum_filter1d
+    of size 2 m + 1, ends repeated), widened by m columns."""
+    from scipy.ndimage import maximum_filter1d, minimum_filter1d
+
+    rng = np.random.default_rng(8)
+    x, y = rng.uniform(20, 200, 30), rng.uniform(40, 90, 30)
+    rows, cols, m = 120, 260, 5
+    span = crop_spans(x, y, (rows, cols), float(m))
+    r, c = np.rint(y).astype(int), np.rint(x).astype(int)
+    lo, hi = np.full(rows, cols + m), np.full(rows, -m - 1)
+    np.minimum.at(lo, r, c)
+    np.maximum.at(hi, r, c)
+    want_lo = np.clip(minimum_filter1d(lo, 2 * m + 1, mode="nearest") - m, 0, cols)
+    want_hi = np.maximum(np.clip(maximum_filter1d(hi, 2 * m + 1, mode="nearest") + m + 1, 0, cols), want_lo)
+    np.testing.assert_array_equal(span, np.stack([want_lo, want_hi], 1))
+    assert (span[:30, 1] == span[:30, 0]).all() and (span[int(y.max()) + m + 2:, 1] == span[int(y.max()) + m + 2:, 0]).all()
+    inside = span[np.rint(y).astype(int)]
+    assert ((inside[:, 0] <= x - m + 1) & (x + m - 1 <= inside[:, 1])).all()
+
+
 def test_add_centres_is_np_add_at_with_clipped_cells():
     rng = np.random.default_rng(4)
     x = np.concatenate([rng.uniform(-1, 50, 500), [2.0, 2.0]])  # beyond the edges, and a repeated cell

@@ -1,4 +1,6 @@
 """Frame sources: natural sort, bit depths, colour, multipage TIFF, and bad input."""
+import os
+
 import cv2
 import numpy as np
 import pytest
@@ -72,3 +74,140 @@ def test_read_ahead_serves_the_same_frames_in_any_order(tmp_path):
         assert len(ra) == 12 and ra.shape == (4, 5)
         order = list(range(5)) + [0, 1] + list(range(5, 12)) + [3]  # in order, back, on again, back
         assert [int(ra.get_frame(i)[0, 0]) for i in order] == [10 * i for i in order]
+
+
+class CountingSource:
+    """An in-memory source that records which frames were decoded (get_frame called)."""
+
+    def __init__(self, n, shape=(4, 5), bad=()):
+        self.n, self.shape, self.dtype, self.bad = n, shape, np.dtype(np.uint8), set(bad)
+        self.decoded = []
+
+    def __len__(self):
+        return self.n
+
+    def get_frame(self, i):
+        self.decoded.append(i)
+        if i in self.bad:
+            raise InputError(f"frame {i}: not a readable image")
+        return np.full(self.shape, i % 256, np.uint8)
+
+
+def test_prefetcher_yields_every_frame_in_order_and_none_for_frames_not_wanted():
+    from pipeline.frames import Prefetcher
+
+    src = CountingSource(30)
+    wanted = np.arange(30) % 3 != 1
+    with Prefetcher(src, ahead=4, workers=2, wanted=wanted) as frames:
+        got = list(frames)
+    assert [None if f is None else int(f[0, 0]) for f in got] == [i if wanted[i] else None for i in range(30)]
+    assert sorted(src.decoded) == list(np.flatnonzero(wanted))  # frames not wanted are never decoded
+
+
+def test_prefetcher_decodes_before_it_is_read_but_never_more_than_ahead():
+    import time
+
+    from pipeline.frames import Prefetcher
+
+    src = CountingSource(50)
+    with Prefetcher(src, ahead=6, workers=2) as frames:
+        time.sleep(0.2)  # nothing read yet: the first `ahead` frames are decoded meanwhile, no more
+        assert sorted(src.decoded) == list(range(6))
+        first = [int(next(frames)[0, 0]) for _ in range(10)]
+        time.sleep(0.2)
+        assert first == list(range(10)) and max(src.decoded) < 10 + 6
+
+
+def test_prefetcher_set_wanted_later_drops_frames_already_decoded():
+    import time
+
+    from pipeline.frames import Prefetcher
+
+    src = CountingSource(20)
+    with Prefetcher(src, ahead=20, workers=1) as frames:
+        time.sleep(0.2)  # all 20 decoded
+        frames.set_wanted(np.arange(20) >= 10)
+        got = list(frames)
+    assert got[:10] == [None] * 10 and [int(f[0, 0]) for f in got[10:]] == list(range(10, 20))
+
+
+def test_prefetcher_raises_a_frame_error_at_that_frame_and_close_stops_decoding():
+    from pipeline.frames import Prefetcher
+
+    src = CountingSource(40, bad={5})
+    frames = Prefetcher(src, ahead=3, workers=1)
+    assert [int(next(frames)[0, 0]) for _ in range(5)] == list(range(5))
+    with pytest.raises(InputError, match="frame 5"):
+        next(frames)
+    frames.close()
+    n = len(src.decoded)
+    assert n <= 5 + 1 + 3 and len(src.decoded) == n and list(frames) == []
+
+
+def test_frames_ahead_holds_the_budget_and_at_most_the_movie():
+    from pipeline.frames import frames_ahead
+
+    src = CountingSource(5000, shape=(1024, 1024))  # 1 MiB frames
+    assert frames_ahead(src, budget_mb=64) == 64
+    assert frames_ahead(src, budget_mb=0.5) == 8  # at least a few frames whatever the budget
+    assert frames_ahead(CountingSource(12), budget_mb=64) == 12
+
+
+def png_directory(folder, n, shape=(6, 7)):
+    folder.mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        cv2.imwrite(str(folder / f"f{i:03d}.png"), np.full(shape, 3 * i, np.uint8))
+    return open_frames(folder)
+
+
+def test_forked_decoder_serves_every_frame_in_order_through_few_slots(tmp_path):
+    from pipeline.frames import ForkedDecoder
+
+    src = png_directory(tmp_path, 40)
+    wanted = np.arange(40) % 4 != 3
+    with ForkedDecoder(src, ahead=3) as frames:  # 3 slots reused 13 times each
+        frames.set_wanted(wanted)
+        got = list(frames)
+    assert [None if f is None else int(f[0, 0]) for f in got] == [3 * i if wanted[i] else None for i in range(40)]
+    assert all(f.shape == (6, 7) and f.dtype == np.uint8 and f.flags.writeable for f in got if f is not None)
+
+
+def test_forked_decoder_raises_a_bad_frame_at_that_frame_and_returns_odd_ones_as_read(tmp_path):
+    from pipeline.frames import ForkedDecoder
+
+    src = png_directory(tmp_path, 8)
+    cv2.imwrite(str(tmp_path / "f003.png"), np.full((6, 7), 40000, np.uint16))  # another dtype: read as it is
+    (tmp_path / "f005.png").write_bytes(b"\x89PNG garbage")
+    frames = ForkedDecoder(src, ahead=2)
+    child = frames._pid
+    try:
+        first = [next(frames) for _ in range(5)]
+        assert [int(f[0, 0]) for f in first] == [0, 3, 6, 40000, 12] and first[3].dtype == np.uint16
+        with pytest.raises(InputError, match="f005.png.*not a readable image"):
+            next(frames)
+    finally:
+        frames.close()
+    with pytest.raises(ChildProcessError):  # the child was stopped and reaped
+        os.waitpid(child, os.WNOHANG)
+
+
+def test_forked_decoding_is_used_only_where_fork_is_safe(tmp_path):
+    import subprocess
+    import sys
+    import threading
+
+    from pipeline.frames import ForkedDecoder
+
+    src = png_directory(tmp_path, 3)
+    code = (f"from pipeline.frames import ForkedDecoder, open_frames; "
+            f"print(ForkedDecoder.usable(open_frames({str(tmp_path)!r})))")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "True"
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        assert not ForkedDecoder.usable(src)  # a thread running: no fork
+    finally:
+        stop.set()
+        t.join()
+    assert not ForkedDecoder.usable(CountingSource(3))  # not a directory of image files
