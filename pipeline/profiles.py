@@ -50,9 +50,31 @@ def polygon_area(pts: np.ndarray) -> float:
     return 0.5 * abs(float(np.dot(x, np.roll(z, -1)) - np.dot(z, np.roll(x, -1))))
 
 
+def polygon_width(poly: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Width in x (mm) of a convex polygon (m, 2) at each height ``z`` (k,): 0 outside it."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    za, zb = a[:, 1][None, :], b[:, 1][None, :]
+    zz = np.asarray(z, float)[:, None]
+    crosses = (np.minimum(za, zb) <= zz) & (zz <= np.maximum(za, zb)) & (za != zb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x = a[:, 0] + (zz - za) / (zb - za) * (b[:, 0] - a[:, 0])
+    lo = np.where(crosses, x, np.inf).min(1)
+    hi = np.where(crosses, x, -np.inf).max(1)
+    return np.where(np.isfinite(lo) & np.isfinite(hi), np.maximum(hi - lo, 0.0), 0.0)
+
+
 def strip_areas(poly: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """Area in view (mm^2) of each strip between consecutive ``edges`` (ascending z)."""
-    return np.array([polygon_area(clip_polygon(poly, lo, hi)) for lo, hi in zip(edges[:-1], edges[1:])])
+    """Area in view (mm^2) of each strip between consecutive ``edges`` (ascending z).
+
+    The width of a convex polygon is linear in z between its corners' heights (it may jump at a
+    horizontal side), so between consecutive levels of the edges and the corners' heights the
+    midpoint rule is exact.
+    """
+    edges = np.asarray(edges, float)
+    levels = np.union1d(edges, poly[:, 1][(poly[:, 1] > edges[0]) & (poly[:, 1] < edges[-1])])
+    w_mid = polygon_width(poly, 0.5 * (levels[1:] + levels[:-1]))
+    below = np.concatenate([[0.0], np.cumsum(w_mid * np.diff(levels))])
+    return np.diff(np.interp(edges, levels, below))
 
 
 def centre_density(z_mm: np.ndarray, n_frames: int, poly: np.ndarray, d_mm: float, *,

@@ -22,6 +22,17 @@ def test_strip_areas_of_a_rotated_rectangle_sum_to_its_area():
 RECT = np.array([[0, -40], [100, -40], [100, 10], [0, 10]], float)
 
 
+def test_strip_areas_agree_with_clipping_the_polygon():
+    rng = np.random.default_rng(3)
+    for th in [0.0, math.pi / 2, *rng.uniform(0, 2 * math.pi, 20)]:
+        w, h = rng.uniform(10, 100), rng.uniform(5, 50)
+        rect = np.array([[0, 0], [w, 0], [w, h], [0, h]], float)
+        rot = rect @ np.array([[math.cos(th), math.sin(th)], [-math.sin(th), math.cos(th)]])
+        edges = np.sort(rng.uniform(rot[:, 1].min() - 5, rot[:, 1].max() + 5, 30))
+        clipped = [polygon_area(clip_polygon(rot, lo, hi)) for lo, hi in zip(edges[:-1], edges[1:])]
+        np.testing.assert_allclose(strip_areas(rot, edges), clipped, atol=1e-9 * w * h)
+
+
 def test_free_surface_is_half_a_bead_above_the_half_density_step():
     rng = np.random.default_rng(0)
     d, n_frames = 3.0, 50
