@@ -65,7 +65,7 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
         t_dec = min(decode_seconds(files) for _ in range(2))
         out = Path(tmp) / "out.h5"
         run_cli(["run", str(scene_path), "--out", str(out), "--force"])  # compile caches
-        t_run = run_cli(["run", str(scene_path), "--out", str(out), "--force"])
+        t_run = run_cli(["run", str(scene_path), "--out", str(out), "--force"], repeat=3)
         with h5py.File(out) as f:
             g_err = abs(f["slice"].attrs["gamma_dot_per_s"] / 34.0 - 1)
         t_lean = run_cli(["run", str(scene_path), "--out", str(out.with_name("lean.h5")), "--force", "--set",

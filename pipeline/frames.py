@@ -226,7 +226,7 @@ def open_frames(path: str | Path) -> FrameSource:
     raise InputError(f"{path}: unsupported frame source (expected {expected})")
 
 
-AHEAD_BUDGET_MB = 64  # decoded frames held ahead of the analysis at most (~0.6 s of decoding)
+AHEAD_BUDGET_MB = 128  # decoded frames held ahead of the analysis at most (~1.2 s of decoding)
 
 
 def frames_ahead(source: FrameSource, budget_mb: float = AHEAD_BUDGET_MB, least: int = 8) -> int:

@@ -37,7 +37,6 @@ from dataclasses import dataclass
 import cv2
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .binarise import band_pass, disc
 
@@ -346,6 +345,8 @@ def merge_close(centres: np.ndarray, mass: np.ndarray, distance_px: float) -> np
     order = np.argsort(-mass, kind="stable")
     keep = np.ones(order.size, bool)
     # pairs (i, j), i < j in mass order: i is the heavier; visiting them sorted by i makes keep[i] final
+    from scipy.spatial import cKDTree  # here: importing it costs a run's start-up ~0.1 s
+
     pairs = cKDTree(centres[order]).query_pairs(distance_px, output_type="ndarray")
     if len(pairs):
         pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
