@@ -130,8 +130,12 @@ def bench_bursts(out: Path, counts: list[int]) -> list[dict]:
         eH, eS = profile_errors(prof, truth)
         fps = n * 25 / dt
         last = n == counts[-1]
-        # one setting, two errors: the rows share the setting's name (frames/s from memory in its column)
-        for name, err in (("H rms mm", eH), ("S rms mm", eS)):
+        # more bursts shrink the random part of H and S (what the output states as its interval), not
+        # a bias: where the bias dominates the RMS against the truth, only the interval shows the gain
+        m = central(prof.X_mm, layer_X(truth))
+        ci = float(np.nanmean(1.96 * prof.H_std_mm[m] / math.sqrt(prof.n_bursts))) if n > 1 else float("inf")
+        # one setting, several errors: the rows share the setting's name (frames/s from memory in its column)
+        for name, err in (("H rms mm", eH), ("S rms mm", eS), ("H ci95 mm", ci)):
             rows.append({"stage": "interfaces", "case": out.name, "setting": f"{out.name} bursts={n}", "seconds": dt,
                          "frames_per_s": fps, "error_name": name, "error": err, "default": n == 20, "final": last})
     t0 = time.perf_counter()
@@ -185,6 +189,36 @@ def bench_stage(out: Path, bursts: int) -> list[dict]:
     ]
 
 
+def bench_end_to_end(out: Path) -> tuple[list[dict], list[str]]:
+    """``drumflow run`` on a drum scene (a fresh process, the best of two) against decoding its PNG
+    files on one core, and the extraction speed from memory: the issue's speed goals."""
+    import subprocess
+    import sys
+
+    import cv2
+
+    files = sorted((out / "frames").glob("*.png"))
+    for p in files[:20]:  # the file cache
+        p.read_bytes()
+    t0 = time.perf_counter()
+    for p in files:
+        cv2.imdecode(np.fromfile(p, np.uint8), cv2.IMREAD_UNCHANGED)
+    t_dec = time.perf_counter() - t0
+    t_run = math.inf
+    for _ in range(2):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "pipeline.cli", "run", str(out / "scene.toml"), "--out",
+                        str(out / "run.h5"), "--force", "-q"], check=True, capture_output=True)
+        t_run = min(t_run, time.perf_counter() - t0)
+    rows = [{"stage": "drum-e2e", "setting": f"{out.name}: decode {len(files)} PNGs (1 core)", "seconds": t_dec,
+             "frames_per_s": len(files) / t_dec, "error_name": "", "error": float("nan"), "tradeoff": False},
+            {"stage": "drum-e2e", "setting": f"{out.name}: drumflow run (process)", "seconds": t_run,
+             "frames_per_s": len(files) / t_run, "error_name": "", "error": float("nan"), "tradeoff": False}]
+    note = (f"whole drum end to end ({out.name}, {len(files)} PNG frames): drumflow run {t_run:.2f} s against "
+            f"decoding {t_dec:.2f} s: {t_run / t_dec:.2f}x (goal <= 1.5x): {'ok' if t_run <= 1.5 * t_dec else 'NOT MET'}")
+    return rows, [note]
+
+
 def goals(rows: list[dict]) -> list[str]:
     """The issue's acceptance figures, checked on the rows of the stage runs."""
     out = []
@@ -193,6 +227,9 @@ def goals(rows: list[dict]) -> list[str]:
         if r["stage"] == "interfaces" and name in ("H rms mm", "S rms mm") and r.get("final"):
             out.append(f"drum {r['setting'].split(' ')[0]}: {name} {r['error']:.2f} < 1.5: "
                        f"{'ok' if r['error'] < 1.5 else 'NOT MET'}")
+        if r["stage"] == "interfaces" and name == "H rms mm" and r.get("default"):
+            out.append(f"drum {r['setting']}: extraction from memory {r['frames_per_s']:.0f} frames/s "
+                       f"(480x400; goal >= 500): {'ok' if r['frames_per_s'] >= 500 else 'NOT MET'}")
         if r["stage"] == "drum" and name == "R rms mm":
             out.append(f"drum {r['setting']}: R rms {r['error']:.2f} mm < 2: {'ok' if r['error'] < 2 else 'NOT MET'}")
         if r["stage"] == "drum" and name.startswith("|p"):
@@ -207,6 +244,8 @@ def bench_drum(quick: bool) -> tuple[list[dict], list[str]]:
     n_frames = 100 if quick else 512
     counts = [1, 2, 4] if quick else [1, 2, 5, 10, 20]
     rows: list[dict] = []
+    first_single = next(n for n in CASES if "both" not in n)
+    e2e_notes: list[str] = []
     with tempfile.TemporaryDirectory(prefix="drumflow-bench-") as tmp:
         root = Path(tmp)
         for name in CASES:
@@ -218,7 +257,10 @@ def bench_drum(quick: bool) -> tuple[list[dict], list[str]]:
                 rows += bench_bursts(out, counts)
                 rows.append(bench_rim(out))
             rows += bench_stage(out, counts[-1])
-    return rows, goals(rows)
+            if name == first_single:
+                e2e_rows, e2e_notes = bench_end_to_end(out)
+                rows += e2e_rows
+    return rows, goals(rows) + e2e_notes
 
 
 def main(argv: list[str] | None = None) -> None:

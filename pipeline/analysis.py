@@ -1,20 +1,19 @@
 """Run one scene end to end and write its HDF5 output (used by ``drumflow run`` and ``batch``).
 
-Speed: a slice run starts decoding its frames (:func:`early_frames`, two threads) before it imports
+Speed: a run starts decoding its frames (:func:`early_frames`, a forked child) before it imports
 the analysis (numba, scipy, h5py: most of a run's fixed cost), so on two cores the decoding and the
 start-up overlap, and then the decoding and the analysis.
 """
 from __future__ import annotations
 
 import dataclasses
-import functools
 import logging
 import time
 from pathlib import Path
 
 from .errors import InputError
 from .frames import ForkedDecoder, Prefetcher, decode_workers, frames_ahead, open_frames, prefetch
-from .scene import Scene
+from .scene import Scene, scene_views
 
 log = logging.getLogger("drumflow")
 
@@ -44,7 +43,6 @@ def frame_stream(source, progress: bool, desc: str, wanted=None):
 LOCATE_THREADS = 2  # threads locating the frames of a run (the machine's two cores)
 
 
-@functools.cache
 def run_settings(settings, locate_threads: int):
     """``settings`` (a :class:`pipeline.slice.SliceSettings`) with ``locate_threads``: how many threads
     :func:`pipeline.slice.locate_frames` locates the frames in (the results do not depend on it)."""
@@ -52,14 +50,15 @@ def run_settings(settings, locate_threads: int):
 
 
 def early_frames(scene: Scene) -> Prefetcher | ForkedDecoder | None:
-    """Start decoding a slice scene's frames now, in the background (None for other scenes).
+    """Start decoding a scene's frames now, in the background (None for a drum scene of several
+    views, whose frames are read view by view).
 
     Called before the analysis is imported, so that the decoding overlaps the start-up: in a forked
     child process for a directory of images (:class:`pipeline.frames.ForkedDecoder`: the imports
     would starve decoding threads of the GIL), else in threads.  At most
     :data:`pipeline.frames.AHEAD_BUDGET_MB` of decoded frames are held; the caller closes it.
     """
-    if scene.scene.kind != "slice":
+    if scene.scene.kind == "drum" and scene_views(scene):
         return None
     source = open_frames(scene.frames_path)
     if ForkedDecoder.usable(source):
@@ -229,7 +228,7 @@ def analyse_into(scene: Scene, f, *, progress: bool = False, steps: list | None 
     else:
         from .drum import analyse_drum, write_drum
 
-        result = analyse_drum(scene, progress=progress)
+        result = analyse_drum(scene, progress=progress, frames=frames)
         groups = write_drum(f, result)
         timing = dict(result.timing)
         summary = result.summary() if hasattr(result, "summary") else "drum scene analysed"

@@ -145,10 +145,14 @@ def view_list(scene: Scene) -> list[tuple[Path, tuple[float, float] | None, str]
 
 
 def analyse_view(path: Path, centre_px, label: str, scene: Scene, omega_rpm: float,
-                 progress: bool) -> tuple[Profiles, ViewResult]:
-    """Interfaces of one view; the axis from the rim when not given, checked when given."""
+                 progress: bool, frames=None) -> tuple[Profiles, ViewResult]:
+    """Interfaces of one view; the axis from the rim when not given, checked when given.
+
+    ``frames``: this view's frames already being decoded in order (see
+    :func:`pipeline.analysis.early_frames`), else they are decoded ahead here.
+    """
     # the bursts read frames in order: decode them ahead, on two threads (decoding is most of the work)
-    src = ReadAhead(open_frames(path), ahead=12, workers=2)
+    src = ReadAhead(open_frames(path), ahead=12, workers=2, stream=frames)
     px = scene.scene.pixel_size_mm
     radius_mm = scene.drum.diameter_mm / 2
     bead_px = scene.beads.diameter_mm / px
@@ -186,8 +190,9 @@ def block_average(prof: Profiles, block: int) -> tuple[np.ndarray, np.ndarray, n
     return X, H, S
 
 
-def analyse_drum(scene: Scene, progress: bool = False) -> DrumResult:
-    """Run the drum stage on a validated drum scene.
+def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResult:
+    """Run the drum stage on a validated drum scene (``frames``: the frames of ``scene.frames_path``
+    already being decoded in order, used for that view).
 
     Raises
     ------
@@ -208,7 +213,8 @@ def analyse_drum(scene: Scene, progress: bool = False) -> DrumResult:
     t0 = time.perf_counter()
     views, infos = [], []
     for path, centre, label in view_list(scene):
-        prof, info = analyse_view(path, centre, label, scene, omega_rpm, progress)
+        early = frames if frames is not None and Path(path) == Path(scene.frames_path) else None
+        prof, info = analyse_view(path, centre, label, scene, omega_rpm, progress, early)
         views.append(prof)
         infos.append(info)
     prof = stitch(views, scene.scene.pixel_size_mm)

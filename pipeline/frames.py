@@ -489,17 +489,19 @@ class ReadAhead(FrameReader):
 
     For stages that read ``get_frame(i)`` with i increasing (the drum's bursts): the next frames are
     decoded while the current one is processed.  Any other access reads the source directly, and
-    the read-ahead resumes where it was.
+    the read-ahead resumes where it was.  ``stream``: frames 0, 1, 2, ... of ``source`` already
+    being decoded (a :class:`ForkedDecoder` or :class:`Prefetcher` started early), used in place
+    of a read-ahead of its own.
     """
 
-    def __init__(self, source: FrameSource, ahead: int = 8, workers: int = 1):
+    def __init__(self, source: FrameSource, ahead: int = 8, workers: int = 1, stream: Iterator | None = None):
         self.source = source
         self._workers = workers
         self.shape, self.dtype = source.shape, source.dtype
         self.fps = getattr(source, "fps", None)
         self.timestamps_s = getattr(source, "timestamps_s", None)
         self._ahead = ahead
-        self._stream: Iterator | None = None
+        self._stream: Iterator | None = stream
         self._next = 0
 
     def __len__(self) -> int:

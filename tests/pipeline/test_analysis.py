@@ -44,7 +44,7 @@ def test_threads_locate_exactly_what_one_thread_does(frames, overrides):
         np.testing.assert_array_equal(one.windows[key], two.windows[key])
 
 
-def test_a_slice_run_decodes_from_the_start_and_a_drum_run_does_not(tmp_path):
+def test_a_run_decodes_from_the_start_but_not_a_drum_of_several_views(tmp_path):
     import cv2
 
     for i in range(5):
@@ -52,9 +52,12 @@ def test_a_slice_run_decodes_from_the_start_and_a_drum_run_does_not(tmp_path):
     scene = scene_from_doc({**DOC, "scene": {**DOC["scene"], "frames": str(tmp_path)}})
     with early_frames(scene) as stream:
         assert len(stream) == 5 and [int(f[0, 0]) for f in stream] == [0, 10, 20, 30, 40]
-    drum = scene_from_doc({"scene": {"kind": "drum", "frames": str(tmp_path), "fps": 100.0, "pixel_size_mm": 0.2},
-                           "beads": {"diameter_mm": 3.0}})
-    assert early_frames(drum) is None
+    drum_doc = {"scene": {"kind": "drum", "frames": str(tmp_path), "fps": 100.0, "pixel_size_mm": 0.2},
+                "beads": {"diameter_mm": 3.0}}
+    with early_frames(scene_from_doc(drum_doc)) as stream:  # one view: its frames, in order
+        assert [int(f[0, 0]) for f in stream] == [0, 10, 20, 30, 40]
+    views = [{"frames": str(tmp_path), "name": "left"}, {"frames": str(tmp_path), "name": "right"}]
+    assert early_frames(scene_from_doc({**drum_doc, "views": views})) is None  # read view by view
 
 
 def test_threads_crop_each_window_to_the_window_before_it(frames):
