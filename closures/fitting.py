@@ -32,7 +32,6 @@ import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import cumulative_simpson
 
 from pipeline.errors import InputError
 
@@ -88,6 +87,8 @@ def flow_rate_integrated(x_mm, X_mm, H_mm, theta_rad, omega_rad_s: float, q0: fl
     InputError
         If x is not finite and strictly increasing, or Omega = 0.
     """
+    from scipy.integrate import cumulative_simpson  # here: scipy.integrate costs a run ~0.1 s to import
+
     _check_omega(omega_rad_s)
     x = np.asarray(x_mm, dtype=float)
     if x.ndim != 1 or x.size < 2 or not np.all(np.isfinite(x)) or np.any(np.diff(x) <= 0):
