@@ -159,6 +159,10 @@ class QuadraticFlux:
     def wave_speed(self, R_mm, theta_rad=None):
         return 2.0 * self.p * np.asarray(R_mm, dtype=float)
 
+    def momentum_coupling(self) -> float:
+        """gamma_dot / (2 p): 1 when p is the linear profile's gamma_dot / 2."""
+        return self.gamma_dot_per_s / (2.0 * self.p)
+
 
 @dataclass(frozen=True, kw_only=True)
 class Coulomb(QuadraticFlux, ClosureModel):
@@ -197,9 +201,6 @@ class Coulomb(QuadraticFlux, ClosureModel):
 
     def exchange(self, theta_rad, R_mm):
         return self.F1(theta_rad) - self.F2_per_mm_s * np.asarray(R_mm, dtype=float) ** 2
-
-    def momentum_coupling(self) -> float:
-        return self.gamma_dot_per_s / (2.0 * self.p)
 
     def kernel_params(self) -> np.ndarray:
         prm = self._common_params()
@@ -300,9 +301,6 @@ class Rajchenbach(QuadraticFlux, ClosureModel):
         gd = self.gamma_dot(theta_rad)
         return G_MM_PER_S2 / gd * (s - self.mu * c) - self.eta_per_m * 1e-3 * gd / 3.0 * np.asarray(R_mm, float) ** 2
 
-    def momentum_coupling(self) -> float:
-        return self.gamma_dot_per_s / (2.0 * self.p)
-
     def kernel_params(self) -> np.ndarray:
         prm = self._common_params()
         prm[2] = self.p
@@ -352,9 +350,6 @@ class Taberlet(QuadraticFlux, ClosureModel):
     def selected_thickness(self, theta_rad):
         """R_inf = (W / mu_w)(tan theta - mu) (mm)."""
         return self.gap_mm / self.mu_w * (np.tan(np.asarray(theta_rad, float)) - self.mu)
-
-    def momentum_coupling(self) -> float:
-        return self.gamma_dot_per_s / (2.0 * self.p)
 
     def kernel_params(self) -> np.ndarray:
         prm = self._common_params()
