@@ -218,15 +218,16 @@ def _level(sig, step, otsu_only, span):
         for c in range((max(span[r, 0], 0) + step - 1) // step * step, min(span[r, 1], cols), step):
             i = int((sig[r, c] - lo) * scale)
             hist[min(i, NFINE - 1)] += 1
+    cum = np.zeros(NFINE + 1)  # cumulative counts of the fine bins (exact: integer counts)
+    for i in range(NFINE):
+        cum[i + 1] = cum[i] + hist[i]
     # Otsu on NOTSU bins: maximise w0 w1 (mu0 - mu1)^2 (the first maximum, as np.argmax)
     per = NFINE // NOTSU
     width = (hi - lo) / NOTSU
     total_w = 0.0
     total_m = 0.0
     for j in range(NOTSU):
-        n = 0.0
-        for i in range(j * per, (j + 1) * per):
-            n += hist[i]
+        n = cum[(j + 1) * per] - cum[j * per]
         total_w += n
         total_m += n * (lo + (j + 0.5) * width)
     w0 = 0.0
@@ -234,9 +235,7 @@ def _level(sig, step, otsu_only, span):
     best = -1.0
     jbest = 0
     for j in range(NOTSU):
-        n = 0.0
-        for i in range(j * per, (j + 1) * per):
-            n += hist[i]
+        n = cum[(j + 1) * per] - cum[j * per]
         w0 += n
         m0 += n * (lo + (j + 0.5) * width)
         w1 = total_w - w0
@@ -249,9 +248,6 @@ def _level(sig, step, otsu_only, span):
     otsu = lo + (jbest + 0.5) * width
     # the pixels below Otsu's level (the fine bins below the centre of Otsu's bin): median, MAD
     kmax = jbest * per + per // 2
-    cum = np.zeros(NFINE + 1)
-    for i in range(NFINE):
-        cum[i + 1] = cum[i] + hist[i]
     n_below = cum[kmax]
     if n_below == 0:
         return otsu, otsu
