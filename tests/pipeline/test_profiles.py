@@ -4,9 +4,43 @@ import math
 import numpy as np
 from scipy import stats
 
-from pipeline.profiles import (centre_density, clip_polygon, free_surface, half_density_height, polygon_area,
-                               strip_areas,
+from pipeline.profiles import (centre_density, free_surface, half_density_height, strip_areas,
                                velocity_profile, volume_fraction)
+
+
+# an independent oracle for strip_areas: clip the polygon to each strip and take its area
+
+def clip_polygon(poly: np.ndarray, z_min: float | None, z_max: float | None) -> np.ndarray:
+    """Clip a convex polygon (m, 2) of (x, z) corners to z_min <= z <= z_max (Sutherland-Hodgman)."""
+
+    def cut(pts: np.ndarray, keep_above: bool, level: float) -> np.ndarray:
+        out = []
+        n = len(pts)
+        for i in range(n):
+            a, b = pts[i], pts[(i + 1) % n]
+            ina = a[1] >= level if keep_above else a[1] <= level
+            inb = b[1] >= level if keep_above else b[1] <= level
+            if ina:
+                out.append(a)
+            if ina != inb:
+                t = (level - a[1]) / (b[1] - a[1])
+                out.append(a + t * (b - a))
+        return np.array(out).reshape(-1, 2)
+
+    pts = np.asarray(poly, float)
+    if z_min is not None and len(pts):
+        pts = cut(pts, True, z_min)
+    if z_max is not None and len(pts):
+        pts = cut(pts, False, z_max)
+    return pts
+
+
+def polygon_area(pts: np.ndarray) -> float:
+    """Shoelace area of a polygon (m, 2)."""
+    if len(pts) < 3:
+        return 0.0
+    x, z = pts[:, 0], pts[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(z, -1)) - np.dot(z, np.roll(x, -1))))
 
 
 def test_strip_areas_of_a_rotated_rectangle_sum_to_its_area():
