@@ -16,6 +16,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from benchmarks.e2e import decode_seconds, run_cli
 from pipeline.drum import analyse_drum
 from pipeline.errors import InputError
 from pipeline.frames import open_frames
@@ -192,24 +193,10 @@ def bench_stage(out: Path, bursts: int) -> list[dict]:
 def bench_end_to_end(out: Path) -> tuple[list[dict], list[str]]:
     """``drumflow run`` on a drum scene (a fresh process, the best of two) against decoding its PNG
     files on one core, and the extraction speed from memory: the issue's speed goals."""
-    import subprocess
-    import sys
-
-    import cv2
-
     files = sorted((out / "frames").glob("*.png"))
-    for p in files[:20]:  # the file cache
-        p.read_bytes()
-    t0 = time.perf_counter()
-    for p in files:
-        cv2.imdecode(np.fromfile(p, np.uint8), cv2.IMREAD_UNCHANGED)
-    t_dec = time.perf_counter() - t0
-    t_run = math.inf
-    for _ in range(2):
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "pipeline.cli", "run", str(out / "scene.toml"), "--out",
-                        str(out / "run.h5"), "--force", "-q"], check=True, capture_output=True)
-        t_run = min(t_run, time.perf_counter() - t0)
+    decode_seconds(files[:20])  # the file cache
+    t_dec = decode_seconds(files)
+    t_run = run_cli(["run", str(out / "scene.toml"), "--out", str(out / "run.h5")])
     rows = [{"stage": "drum-e2e", "setting": f"{out.name}: decode {len(files)} PNGs (1 core)", "seconds": t_dec,
              "frames_per_s": len(files) / t_dec, "error_name": "", "error": float("nan"), "tradeoff": False},
             {"stage": "drum-e2e", "setting": f"{out.name}: drumflow run (process)", "seconds": t_run,
