@@ -83,9 +83,6 @@ class AviFile(FrameReader):
     def __len__(self) -> int:
         return self._n
 
-    def name(self, i: int) -> str:
-        return f"{self.path}[frame {i}]"
-
     def _rewind(self) -> None:
         self._cap.release()
         self._cap = open_capture(self.path)

@@ -136,9 +136,6 @@ class CineFile(FrameReader):
     def __len__(self) -> int:
         return self._n
 
-    def name(self, i: int) -> str:
-        return f"{self.path}[frame {i}]"
-
     def get_frame(self, i: int) -> np.ndarray:
         """Frame ``i`` (0-based, in file order) as a 2-D grey array, top row first."""
         if not 0 <= i < self._n:

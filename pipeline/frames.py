@@ -54,9 +54,13 @@ class FrameSource(Protocol):
 class FrameReader:
     """What every reader shares: iteration through ``get_frame`` and use as a context manager.
 
-    A reader subclasses this and implements ``__len__``, ``get_frame(i)`` and ``name(i)`` (and
-    ``close`` when it holds a file open).
+    A reader subclasses this and implements ``__len__`` and ``get_frame(i)`` (and ``close`` when it
+    holds a file open); ``name(i)`` defaults to frame i of the one file at ``self.path``.
     """
+
+    def name(self, i: int) -> str:
+        """What to call frame ``i`` in messages."""
+        return f"{self.path}[frame {i}]"
 
     def __iter__(self) -> Iterator[np.ndarray]:
         for i in range(len(self)):
@@ -182,9 +186,6 @@ class MultipageTiff(FrameReader):
 
     def __len__(self) -> int:
         return self._n
-
-    def name(self, i: int) -> str:
-        return f"{self.path}[frame {i}]"
 
     def get_frame(self, i: int) -> np.ndarray:
         try:

@@ -204,9 +204,6 @@ class MrawFile(FrameReader):
     def __len__(self) -> int:
         return self.header.n_frames
 
-    def name(self, i: int) -> str:
-        return f"{self.path}[frame {i}]"
-
     def get_frame(self, i: int) -> np.ndarray:
         """Frame ``i`` as a 2-D array (a copy: the map stays read-only)."""
         n = len(self)
