@@ -152,7 +152,8 @@ def analyse_view(path: Path, centre_px, label: str, scene: Scene, omega_rpm: flo
     :func:`pipeline.analysis.early_frames`), else they are decoded ahead here.
     """
     # the bursts read frames in order: decode them ahead, on two threads (decoding is most of the work)
-    src = ReadAhead(open_frames(path), ahead=12, workers=2, stream=frames)
+    source = frames.source if frames is not None else open_frames(path)  # opened once (it decodes frame 0)
+    src = ReadAhead(source, ahead=12, workers=2, stream=frames)
     px = scene.scene.pixel_size_mm
     radius_mm = scene.drum.diameter_mm / 2
     bead_px = scene.beads.diameter_mm / px
