@@ -305,6 +305,15 @@ def needed_frames(n: int, settings: SliceSettings) -> np.ndarray:
     return (k % max(1, settings.stride) == 0) | (k % max(1, int(round(1 / settings.frame_fraction))) == 0)
 
 
+def window_crop(window_pts: list[np.ndarray], shape: tuple[int, int], margin: float):
+    """The spans to locate the next window in: where the (m, 2) centres of the last window's frames
+    were, widened by ``margin`` px (:func:`pipeline.fastlocate.crop_spans`); None: the whole frame."""
+    from .fastlocate import crop_spans
+
+    pts = np.concatenate(window_pts)
+    return crop_spans(pts[:, 0], pts[:, 1], shape, margin) if len(pts) else None
+
+
 def locate_frames(frames: Iterable[np.ndarray | None], shape: tuple[int, int], settings: SliceSettings,
                   clock: Clock) -> Iterator[tuple[int, Features | None]]:
     """Locate a stream of frames (None: a frame not needed), yielding (index, Features or None).
@@ -315,8 +324,6 @@ def locate_frames(frames: Iterable[np.ndarray | None], shape: tuple[int, int], s
     from one window start to the next are located in that many threads (the kernels release the
     GIL), the next ones while the caller links these.
     """
-    from .fastlocate import crop_spans
-
     w = settings.link.window
     margin = 2 * settings.diameter_mm / settings.pixel_size_mm
     spans, window_pts = None, []
@@ -327,8 +334,7 @@ def locate_frames(frames: Iterable[np.ndarray | None], shape: tuple[int, int], s
                 yield k, None
                 continue
             if settings.crop and k % w == 0 and window_pts:
-                pts = np.concatenate(window_pts)
-                spans = crop_spans(pts[:, 0], pts[:, 1], shape, margin) if len(pts) else None
+                spans = window_crop(window_pts, shape, margin)
                 window_pts = []
             feats = clock.run("locate", lambda: locate_frame(frame, settings, spans))
             if settings.crop:
@@ -351,8 +357,7 @@ def locate_frames(frames: Iterable[np.ndarray | None], shape: tuple[int, int], s
         done: list = []
         for batch in batches():
             if settings.crop and window_pts:  # the crop of the batches before, as frame by frame
-                pts = np.concatenate(window_pts)
-                spans = crop_spans(pts[:, 0], pts[:, 1], shape, margin) if len(pts) else None
+                spans = window_crop(window_pts, shape, margin)
                 window_pts = []
             running = [(k, None if frame is None else pool.submit(locate_frame, frame, settings, spans))
                        for k, frame in batch]
