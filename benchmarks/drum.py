@@ -37,11 +37,20 @@ CASES = {  # p: the true closure coefficient; best: the scenario the fit should 
     "6rpm-curved-b-both": {"drum": {"omega_rpm": 6.0}, "render": {"interface": "curved", "scenario": "b",
                                                                    "half": "both"},
                            "p": 14.0, "best": "b"},
-    # one half of a (b) movie: the slope varies too little against H's lag bias; "b" or "undecided",
-    # never "a" (the zero-lag check, docs/drum.md)
+    # one half of a (b) movie, 44-58 deg: the lag-k fit alone says "a"; the zero-lag check with the
+    # lag-bias model must say "b" (docs/drum.md)
     "6rpm-curved-b-right": {"drum": {"omega_rpm": 6.0}, "render": {"interface": "curved", "scenario": "b",
                                                                     "half": "right"},
-                            "p": 14.0, "best": "b", "accept": ("b", "undecided")},
+                            "p": 14.0, "best": "b"},
+    # the scenario matrix: one half of a curved movie, either half, 3 and 6 rpm, (a) and (b); the
+    # verdict must be right; "undecided" is accepted only where the slope seen varies too little
+    # (3 rpm right: 34-40 deg, where even the true H cannot tell them apart); quick runs skip these
+    **{f"{rpm}rpm-curved-{sc}-{half}": {"drum": {"omega_rpm": float(rpm)},
+                                         "render": {"interface": "curved", "scenario": sc, "half": half},
+                                         "p": 14.0, "best": sc, "matrix": True,
+                                         **({"accept": (sc, "undecided")} if half == "right" and rpm == 3 else {})}
+       for rpm, sc, half in ((3, "a", "left"), (3, "b", "left"), (6, "a", "left"), (6, "b", "left"),
+                             (3, "a", "right"), (3, "b", "right"), (6, "a", "right"))},
     # movies of the same kind from synthetic.independent (another renderer, written separately)
     "independent-3rpm-left": {"independent": {"omega_rpm": 3.0, "half": "left", "p_per_s": 13.0},
                               "p": 13.0, "best": "undecided"},
@@ -179,7 +188,13 @@ def bench_stage(out: Path, bursts: int) -> list[dict]:
     case = CASES[out.name]
     p = s.p_b_per_s if case["best"] == "b" else s.p_a_per_s
     lag = f"lag {res.profiles.lag_frames}/{res.profiles.lag2_frames}, single-lag best {res.closures.best_single_lag}"
-    return [
+    extra = []
+    if case.get("matrix"):  # no bursts rows for these: H and S from the stage run itself
+        eH, eS = profile_errors(res.profiles, truth)
+        extra = [{"stage": "drum", "case": out.name, "setting": f"{out.name} bursts={bursts}", "seconds": dt,
+                  "error_name": name, "error": err, "default": bursts == 20, "final": True}
+                 for name, err in (("H rms mm", eH), ("S rms mm", eS))]
+    return extra + [
         {"stage": "drum", "case": out.name, "setting": f"{out.name} bursts={bursts} ({lag})", "seconds": dt,
          "error_name": "R rms mm",
          "error": rms(dR), "default": bursts == 20},
@@ -211,7 +226,7 @@ def goals(rows: list[dict]) -> list[str]:
     out = []
     for r in rows:
         name = r["error_name"]
-        if r["stage"] == "interfaces" and name in ("H rms mm", "S rms mm") and r.get("final"):
+        if r["stage"] in ("interfaces", "drum") and name in ("H rms mm", "S rms mm") and r.get("final"):
             out.append(f"drum {r['setting'].split(' ')[0]}: {name} {r['error']:.2f} < 1.5: "
                        f"{'ok' if r['error'] < 1.5 else 'NOT MET'}")
         if r["stage"] == "interfaces" and name == "H rms mm" and r.get("default"):
@@ -236,11 +251,13 @@ def bench_drum(quick: bool) -> tuple[list[dict], list[str]]:
     with tempfile.TemporaryDirectory(prefix="drumflow-bench-") as tmp:
         root = Path(tmp)
         for name in CASES:
+            if quick and CASES[name].get("matrix"):
+                continue
             t0 = time.perf_counter()
             out = make_movie(root, name, n_frames)
             rows.append({"stage": "render", "setting": f"{name} {n_frames} frames", "seconds": time.perf_counter() - t0,
                          "error_name": "", "error": float("nan"), "default": True})
-            if "both" not in name:
+            if "both" not in name and not CASES[name].get("matrix"):
                 rows += bench_bursts(out, counts)
                 rows.append(bench_rim(out))
             rows += bench_stage(out, counts[-1])
@@ -258,7 +275,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{'stage':<11} {'seconds':>8}  {'error':>9} {'':<14} {'default':<7} setting")
     for r in rows:
         err = "" if not math.isfinite(r["error"]) else f"{r['error']:9.3f}"
-        print(f"{r['stage']:<11} {r['seconds']:8.2f}  {err:>9} {r['error_name']:<14} {str(r['default']):<7} {r['setting']}")
+        print(f"{r['stage']:<11} {r['seconds']:8.2f}  {err:>9} {r['error_name']:<14} {str(r.get('default', False)):<7} {r['setting']}")
     print("\ngoals:\n" + "\n".join(f"  {n}" for n in notes))
 
 

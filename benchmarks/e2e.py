@@ -93,10 +93,12 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
         import trackpy  # noqa: F401
 
         m = min(n, 200)
-        t0 = time.perf_counter()
-        peer_frames = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in files[:m]]
-        peer = trackpy_slice(peer_frames, settings)
-        t_tp_frames = (time.perf_counter() - t0) * n / m
+        t_tp_frames = math.inf
+        for _ in range(2):  # the best of two, as drumflow run's is the best of three (the machine is shared)
+            t0 = time.perf_counter()
+            peer_frames = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in files[:m]]
+            peer = trackpy_slice(peer_frames, settings)
+            t_tp_frames = min(t_tp_frames, (time.perf_counter() - t0) * n / m)
         t_tp_start = peer_startup_seconds()
         t_tp = t_tp_start + t_tp_frames
         tp_err = abs(peer.fit.gamma_dot_per_s / 34.0 - 1)

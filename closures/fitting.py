@@ -654,7 +654,7 @@ def check_zero_lag(scen: ScenarioFit, scen0: ScenarioFit) -> ScenarioFit:
 def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_per_s: float, *,
              slope_tol_deg: float = 1.5, bin_deg: float = 1.0, min_contrast: float = 0.02,
              R_sys_mm=0.0, n_boot: int = 1000, seed: int = 0,
-             curv_zero_lag: Curvilinear | None = None) -> DrumClosures:
+             curv_zero_lag: Curvilinear | None = None, R_sys_zero_lag_mm: float = 0.0) -> DrumClosures:
     """All closure fits of sections IV-V on one drum profile.
 
     q from the exact integral (needs no view of P) drives the scenario fits; where P is in view,
@@ -676,6 +676,9 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
     curv_zero_lag : the same profile with H extrapolated to zero lag
         (:func:`pipeline.interfaces.extrapolate_lag`), or None; with it the scenario verdict must
         survive :func:`check_zero_lag`.
+    R_sys_zero_lag_mm : the systematic error of the zero-lag profile's R (mm, one sigma, smooth
+        along the layer; ``R_sys_mm`` of its :func:`fit_scenarios`): the drum stage states the rms
+        of H(2k) - H(k) about its lag-bias model (:func:`pipeline.interfaces.fit_lag_bias`).
 
     Raises
     ------
@@ -705,7 +708,7 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
         q0 = flow_rate_exact(c0.X_mm, c0.H_mm, omega, radius_mm)
         try:
             scen0 = fit_scenarios(c0.x_mm, c0.R_mm, c0.theta_rad, q0, c0.valid, min_contrast=min_contrast,
-                                  R_sys_mm=0.0, n_boot=n_boot, seed=seed)
+                                  R_sys_mm=R_sys_zero_lag_mm, n_boot=n_boot, seed=seed)
         except InputError as exc:  # too few points: no check possible, no verdict either
             log.info("zero-lag profile not fitted (%s)", exc)
         best_single = scen.best

@@ -30,7 +30,7 @@ from .errors import ConfigError, InputError
 from .frames import ReadAhead, open_frames
 from .h5out import write
 from .interfaces import ExtractSettings, Profiles, ViewGeometry, check_axis, extract_interfaces, \
-    extrapolate_lag, find_axis, frame_stats, lag_bias_rms_mm, stitch
+    extrapolate_lag, find_axis, fit_lag_bias, frame_stats, lag_bias_rms_mm, stitch
 from .scene import Scene, scene_views
 
 log = logging.getLogger("drumflow")
@@ -59,6 +59,8 @@ class DrumResult:
     closures : :class:`closures.fitting.DrumClosures`
     views : per-view details; gamma_dot_per_s and where it came from
     timing : seconds per stage (interfaces, curvilinear, closures)
+    lag_models : per view, the lag-bias model of H(k) (:class:`pipeline.interfaces.LagBiasModel`)
+        behind the zero-lag check
     """
     profiles: Profiles
     curv: object
@@ -70,6 +72,7 @@ class DrumResult:
     omega_rpm: float
     radius_mm: float
     timing: dict = field(default_factory=dict)
+    lag_models: list = field(default_factory=list)
 
     def summary(self) -> str:
         """A few lines for the terminal: what was seen and what was fitted."""
@@ -235,8 +238,14 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
                            max_theta_std_deg=scene.interfaces.max_theta_std_deg)
 
     curv = appendix_c(prof)
-    # the same with H extrapolated to zero lag: only to check the scenario verdict (fit_drum)
-    prof0, curv0 = extrapolate_lag(prof), None
+    # the same with H extrapolated to zero lag: only to check the scenario verdict (fit_drum); per
+    # view, H(2k) - H(k) is replaced by its lag-bias model (beta |Omega| |w| k / fps + c)
+    modelled = [fit_lag_bias(v, exchange_w_on(curv, v.X_mm), omega_rpm * RPM, scene.scene.fps) for v in views]
+    lag_models = [m for _, m in modelled]
+    for label, m in zip((v[2] for v in view_list(scene)), lag_models):
+        log.info("%s: lag bias of H(k): %.2f |Omega| |w| k / fps %+.2f mm (rms %.2f mm about the model, "
+                 "%d columns)", label, m.beta, m.offset_mm, m.resid_rms_mm, m.n_columns)
+    prof0, curv0 = extrapolate_lag(stitch([v for v, _ in modelled], scene.scene.pixel_size_mm)), None
     if prof0 is not None:
         try:
             curv0 = appendix_c(prof0)
@@ -248,7 +257,8 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
     t0 = time.perf_counter()
     c = scene.closure
     closures = fit_drum(curv, omega_rpm, radius_mm, gamma_dot, slope_tol_deg=c.slope_tol_deg,
-                        bin_deg=c.bin_deg, n_boot=c.n_boot, seed=c.seed, curv_zero_lag=curv0)
+                        bin_deg=c.bin_deg, n_boot=c.n_boot, seed=c.seed, curv_zero_lag=curv0,
+                        R_sys_zero_lag_mm=zero_lag_sys_mm(lag_models))
     if prof0 is not None and curv0 is None and closures.scenarios.best != "undecided":
         closures = dataclasses.replace(
             closures, best_single_lag=closures.scenarios.best, scenarios=dataclasses.replace(
@@ -257,7 +267,30 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
     timing["closures"] = time.perf_counter() - t0
     return DrumResult(profiles=prof, curv=curv, q_mm2_per_s=q, closures=closures, views=infos,
                       gamma_dot_per_s=gamma_dot, gamma_dot_source=gamma_src, omega_rpm=omega_rpm,
-                      radius_mm=radius_mm, timing=timing)
+                      radius_mm=radius_mm, timing=timing, lag_models=lag_models)
+
+
+def zero_lag_sys_mm(models) -> float:
+    """The systematic error stated for the zero-lag profile's R (mm): the largest rms of
+    H(2k) - H(k) about its lag-bias model over the views (0 when no model was fitted).  What the
+    first-order model does not describe of the measured lag difference is taken as a smooth error
+    of the extrapolated H, and so of R, in the scenario test (conservative: it includes the
+    random part of the difference)."""
+    r = [m.resid_rms_mm for m in models if math.isfinite(m.resid_rms_mm)]
+    return max(r) if r else 0.0
+
+
+def exchange_w_on(curv, X_mm: np.ndarray) -> np.ndarray:
+    """w = X cos(theta) + H sin(theta) (mm, :func:`closures.fitting.exchange_w_mm`) of the appendix C
+    profile, interpolated linearly onto the abscissae ``X_mm`` (NaN outside the profile)."""
+    from closures.fitting import exchange_w_mm
+
+    w = exchange_w_mm(curv.X_mm, curv.H_mm, curv.theta_rad, curv.omega_sign)
+    ok = np.isfinite(w) & np.isfinite(curv.X_mm)
+    if ok.sum() < 2:
+        return np.full(np.shape(X_mm), np.nan)
+    order = np.argsort(curv.X_mm[ok])
+    return np.interp(X_mm, curv.X_mm[ok][order], w[ok][order], left=np.nan, right=np.nan)
 
 
 def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
@@ -266,7 +299,7 @@ def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
     ``/interfaces``: X_mm, H_mm, S_mm, H_std_mm, S_std_mm (one length, NaN where not seen), attrs
     n_bursts, omega_rpm, radius_mm, lag_frames, lag2_frames, H_lag_bias_rms_mm (rms of
     H(2k) - H(k)), H_zero_lag_mm (2 H(k) - H(2k)) when extracted, and per view its frames, centre_px, axis_from_rim, threshold,
-    highlight_radius_px.  ``/interfaces/curvilinear``: x_mm, X_mm, H_mm, theta_deg, R_mm,
+    highlight_radius_px, and the lag-bias model lag_bias_beta, lag_bias_offset_mm, lag_bias_resid_rms_mm.  ``/interfaces/curvilinear``: x_mm, X_mm, H_mm, theta_deg, R_mm,
     q_mm2_per_s, valid; attrs x0_X_mm, x0_H_mm, x0_kind.  ``/closures``: see
     :func:`closures.fitting.write_closures`, plus gamma_dot_source.
     """
@@ -295,6 +328,10 @@ def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
         g.attrs[f"view{i}_axis_from_rim"] = v.axis_from_rim
         g.attrs[f"view{i}_threshold"] = v.threshold
         g.attrs[f"view{i}_highlight_radius_px"] = v.highlight_radius_px
+    for i, m in enumerate(result.lag_models):  # the lag-bias model behind the zero-lag check
+        g.attrs[f"view{i}_lag_bias_beta"] = m.beta
+        g.attrs[f"view{i}_lag_bias_offset_mm"] = m.offset_mm
+        g.attrs[f"view{i}_lag_bias_resid_rms_mm"] = m.resid_rms_mm
     gc = g.create_group("curvilinear")
     write_curvilinear(gc, result.curv, result.q_mm2_per_s)
     gcl = f.create_group("closures")

@@ -856,3 +856,63 @@ def lag_bias_rms_mm(prof: Profiles) -> float:
     d = prof.H_lag2_mm - prof.H_mm
     d = d[np.isfinite(d)]
     return float(np.sqrt(np.mean(d ** 2))) if d.size else float("nan")
+
+
+@dataclass(frozen=True)
+class LagBiasModel:
+    """The lag-linear bias of H(k) as measured by H(2k) - H(k), fitted as beta |Omega| |w| k / fps + c.
+
+    beta : amplitude (dimensionless: mm of bias per mm the bed moves across the interface in one
+        lag; about -1 to -2 on rendered movies, H(k) reading low); offset_mm : c, a lag-linear
+        offset; resid_rms_mm : rms of H(2k) - H(k) about the model (how well the model describes
+        the measured difference); n_columns : columns fitted.  All NaN / 0 when not fitted.
+    """
+    beta: float
+    offset_mm: float
+    resid_rms_mm: float
+    n_columns: int
+
+
+MIN_LAG_MODEL_COLUMNS = 20  # fewest columns with H(k), H(2k) and w for the lag-bias model
+
+
+def fit_lag_bias(prof: Profiles, w_mm: np.ndarray, omega_rad_s: float, fps: float
+                 ) -> tuple[Profiles, LagBiasModel]:
+    """Replace the measured H(2k) by H(k) plus its lag-bias model fitted on H(2k) - H(k).
+
+    Bed beads crossing the interface during a comparison are flagged up to |Omega| |w| lag / fps
+    below it (w: the bed's velocity into the layer over |Omega|, :func:`closures.fitting.exchange_w_mm`),
+    so to first order in the lag H(L) = H_true + beta |Omega| |w| L / fps + c L / k + (terms
+    independent of L), and H(2k) - H(k) = beta m + c with m = |Omega| |w| k / fps.  beta and c are
+    fitted by linear least squares on the columns where H(k), H(2k) and w are finite (one view:
+    the bed there mostly feeds or mostly takes back beads, so one amplitude holds), and H(2k) is
+    replaced by H(k) + beta m + c wherever H(k) and w are finite.  The zero-lag profile
+    2 H(k) - H(2k) (:func:`extrapolate_lag`) is then H(k) - beta m - c: the Richardson
+    extrapolation with the bias's known shape, two numbers measured from the whole profile instead
+    of one noisy difference per column (H(2k) comes from every ``lag_check_every``-th burst only).
+
+    Parameters
+    ----------
+    prof : one view's Profiles with ``H_lag2_mm``.
+    w_mm : (n,) w on ``prof.X_mm`` (mm; NaN where unknown).
+    omega_rad_s, fps : the drum's rotation (rad/s) and the frame rate (Hz).
+
+    Returns
+    -------
+    (Profiles with the modelled ``H_lag2_mm``, LagBiasModel).  Without H(2k), or with fewer than
+    ``MIN_LAG_MODEL_COLUMNS`` columns to fit, the profile is returned unchanged (the measured
+    H(2k), if any) with a NaN model.
+    """
+    none = LagBiasModel(float("nan"), float("nan"), float("nan"), 0)
+    if prof.H_lag2_mm is None:
+        return prof, none
+    m = abs(omega_rad_s) * np.abs(np.asarray(w_mm, dtype=float)) * prof.lag_frames / fps
+    d = prof.H_lag2_mm - prof.H_mm
+    ok = np.isfinite(d) & np.isfinite(m)
+    if ok.sum() < MIN_LAG_MODEL_COLUMNS:
+        return prof, none
+    A = np.column_stack([m[ok], np.ones(ok.sum())])
+    (beta, c), *_ = np.linalg.lstsq(A, d[ok], rcond=None)
+    resid = d[ok] - A @ np.array([beta, c])
+    model = LagBiasModel(float(beta), float(c), float(np.sqrt(np.mean(resid ** 2))), int(ok.sum()))
+    return dataclasses.replace(prof, H_lag2_mm=prof.H_mm + beta * m + c), model

@@ -382,6 +382,16 @@ def test_fit_drum_and_its_hdf5_layout(tmp_path, curv_a):
                 assert "units" in ds.attrs
 
 
+def test_zero_lag_profile_carries_its_stated_systematic_error(curv_a):
+    """R_sys_zero_lag_mm (the drum stage: the lag-bias model's residual) enters the zero-lag fit's
+    intervals (on this exact profile p_a is otherwise exact) and leaves the lag-k fit alone."""
+    plain = fit_drum(curv_a, 6.0, L, GD, n_boot=N_BOOT, curv_zero_lag=curv_a)
+    stated = fit_drum(curv_a, 6.0, L, GD, n_boot=N_BOOT, curv_zero_lag=curv_a, R_sys_zero_lag_mm=0.5)
+    assert plain.scenarios_zero_lag.p_a_per_s_ci95 < 1e-4 < 0.1 < stated.scenarios_zero_lag.p_a_per_s_ci95
+    assert stated.scenarios.p_a_per_s_ci95 == plain.scenarios.p_a_per_s_ci95
+    assert stated.scenarios.best == plain.scenarios.best == "a"
+
+
 def test_fit_drum_bad_input(curv_a):
     with pytest.raises(InputError, match="Omega = 0"):
         fit_drum(curv_a, 0.0, L, GD)

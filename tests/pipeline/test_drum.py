@@ -1,6 +1,7 @@
 """The drum stage end to end on rendered movies: R(x), p, the scenario, the HDF5 layout, bad input."""
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -104,6 +105,9 @@ def test_write_drum_layout(straight3, tmp_path):
         assert f["interfaces/H_zero_lag_mm"].shape == f["interfaces/H_mm"].shape
         assert cl["best_single_lag"] in ("a", "b", "undecided") and cl["best_zero_lag"] in ("a", "b", "undecided")
         assert "p_a_zero_lag_per_s_ci95" in cl and "p_b_zero_lag_per_s_ci95" in cl
+        # the lag-bias model behind the zero-lag check: H(k) reads low where the bed crosses the interface
+        assert ia["view0_lag_bias_beta"] < 0 and 0 < ia["view0_lag_bias_resid_rms_mm"] < 1.0
+        assert math.isfinite(ia["view0_lag_bias_offset_mm"])
         for name in ("theta_deg", "F1_mm_per_s", "F2_per_mm_per_s"):
             assert "units" in f["closures/F1F2"][name].attrs
         q = cur["q_mm2_per_s"][()]
@@ -153,3 +157,39 @@ def test_bad_input(straight3, tmp_path):
         scene_from_doc({**doc, "scene": {**doc["scene"], "kind": "slice"}, "views": [{"frames": "frames"}]})
     with pytest.raises(InputError, match="frames not found"):
         analyse_drum(scene_from_doc({**doc, "scene": {**doc["scene"], "frames": "nowhere"}}, base=out))
+
+
+def test_lag_bias_model_recovers_a_lag_linear_bias():
+    """H(L) = H_true + L/k (beta m + c) + b0 + noise, m = |Omega| |w| k / fps (first order in the lag
+    L, b0 independent of it): fitted on H(2k) - H(k), the model gives beta and c, and the zero-lag
+    profile 2 H(k) - H(2k) is H_true + b0 to the noise of H(k) alone (the measured H(2k), from
+    every second burst, is noisier)."""
+    from pipeline.interfaces import Profiles, extrapolate_lag, fit_lag_bias
+
+    rng = np.random.default_rng(3)
+    X = np.linspace(0.0, 200.0, 400)
+    H_true = -0.6 * X
+    w = X - 60.0  # feeds to the right of X = 60 mm, takes back to its left
+    omega, fps, k = 6 * 2 * math.pi / 60, 250.0, 6
+    m = omega * np.abs(w) * k / fps
+    beta, c, b0 = -1.6, 0.1, 1.4
+    H_k = H_true + beta * m + c + b0 + rng.normal(0, 0.1, X.size)
+    H_2k = H_true + 2 * (beta * m + c) + b0 + rng.normal(0, 0.3, X.size)
+    H_2k[::7] = np.nan  # columns without the second lag
+    nan = np.full(X.size, np.nan)
+    prof = Profiles(X_mm=X, H_mm=H_k, S_mm=H_k + 20, H_std_mm=nan, S_std_mm=nan, n_bursts=20, threshold=10.0,
+                    centre_px=(0.0, 0.0), lag_frames=k, H_lag2_mm=H_2k, lag2_frames=2 * k)
+    modelled, model = fit_lag_bias(prof, w, omega, fps)
+    assert model.beta == pytest.approx(beta, abs=0.1) and model.offset_mm == pytest.approx(c, abs=0.1)  # 3 sigma
+    assert model.resid_rms_mm == pytest.approx(math.sqrt(0.1 ** 2 + 0.3 ** 2), rel=0.1)
+    assert model.n_columns == np.isfinite(H_2k).sum()
+    H0 = extrapolate_lag(modelled).H_mm
+    assert np.all(np.isfinite(H0))  # also where H(2k) was not measured
+    assert np.sqrt(np.mean((H0 - H_true - b0) ** 2)) < 0.12
+    pointwise = extrapolate_lag(prof).H_mm
+    assert np.sqrt(np.nanmean((pointwise - H_true - b0) ** 2)) > 0.3
+    # too few columns, or no second lag: unchanged, no model
+    few = dataclasses.replace(prof, H_lag2_mm=np.where(X < 5, H_2k, np.nan))
+    same, none = fit_lag_bias(few, w, omega, fps)
+    assert same is few and none.n_columns == 0 and math.isnan(none.beta)
+    assert fit_lag_bias(dataclasses.replace(prof, H_lag2_mm=None), w, omega, fps)[1].n_columns == 0
