@@ -81,6 +81,20 @@ def test_curved_interface_picks_the_scenario(curved6):
         assert m.eta_fitted_p_per_m == pytest.approx(10.0, rel=0.25)
 
 
+@pytest.mark.parametrize("scenario", ["a", "b"])
+def test_one_half_of_a_curved_movie_picks_the_scenario(scenario, tmp_path):
+    """One left half at 6 rpm sees slopes from ~0 to ~39 deg: enough to tell (a) from (b) alone
+    (150 frames, 6 bursts; the harder right half, 44-58 deg, needs the paper's 20: benchmarks.drum)."""
+    out = render_movie(tmp_path / "movie", n_frames=150, drum={"omega_rpm": 6.0}, interface="curved",
+                       scenario=scenario, half="left", seed=7)
+    res = analyse_drum(load_scene(out / "scene.toml", ["interfaces.bursts=6", "closure.n_boot=200"]))
+    s = res.closures.scenarios
+    assert s.best == scenario
+    p = s.p_a_per_s if scenario == "a" else s.p_b_per_s
+    assert p == pytest.approx(14.0, rel=0.10)
+    assert math.sqrt(np.mean(R_error(res, truth_of(out)) ** 2)) < 2.0
+
+
 def test_write_drum_layout(straight3, tmp_path):
     _, res = straight3
     with atomic_h5(tmp_path / "out.h5") as f:
