@@ -56,6 +56,14 @@ CASES = {  # p: the true closure coefficient; best: the scenario the fit should 
                               "p": 13.0, "best": "undecided"},
     "independent-6rpm-right": {"independent": {"omega_rpm": 6.0, "half": "right", "p_per_s": 12.0},
                                "p": 12.0, "best": "undecided"},
+    # its curved interface: a circular arc of radius 600 mm (slope 13-57 deg along the layer); the
+    # two cases the stage found hardest (each renders in ~1-2 min; quick runs skip them)
+    "independent-arc-3rpm-left-b": {"independent": {"omega_rpm": 3.0, "half": "left", "p_per_s": 13.0,
+                                                    "interface": "arc", "scenario": "b"},
+                                    "p": 13.0, "best": "b", "matrix": True},
+    "independent-arc-6rpm-right-a": {"independent": {"omega_rpm": 6.0, "half": "right", "p_per_s": 13.0,
+                                                     "interface": "arc", "scenario": "a"},
+                                     "p": 13.0, "best": "a", "matrix": True},
 }
 
 
@@ -261,9 +269,10 @@ def bench_drum(quick: bool) -> tuple[list[dict], list[str]]:
                 rows += bench_bursts(out, counts)
                 rows.append(bench_rim(out))
             rows += bench_stage(out, counts[-1])
-            if name == first_single:
-                e2e_rows, e2e_notes = bench_end_to_end(out)
+            if name == first_single or name == "independent-6rpm-right":  # 3 rpm, and 6 rpm from the other renderer
+                e2e_rows, notes = bench_end_to_end(out)
                 rows += e2e_rows
+                e2e_notes += notes
     return rows, goals(rows) + e2e_notes
 
 

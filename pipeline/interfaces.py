@@ -44,6 +44,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from .errors import InputError
@@ -53,6 +54,8 @@ log = logging.getLogger("drumflow")
 RPM = 2.0 * math.pi / 60.0
 # bicubic: bilinear interpolation blunts the highlights enough for the still bed to be flagged
 INTERPOLATION = cv2.INTER_CUBIC
+CUBIC_A = -0.75  # the Keys cubic's parameter, as cv2.INTER_CUBIC's
+TURN_DRIFT_PX = 1.0 / 64.0  # :func:`turn`'s largest sample position error (cv2 quantises to 1/32 px)
 Q25_ABS_NORMAL = 0.31864  # first quartile of |N(0, 1)|: sigma from the quietest quarter of a bin
 HIGHLIGHT_QUANTILE = 50.0  # the median isolated highlight
 MAX_RIM_RMS_PX = 1.0  # a rim edge fits its circle to better than this (a clean step fits to ~0.2 px)
@@ -223,7 +226,8 @@ def find_axis(mean_img: np.ndarray, std_img: np.ndarray, radius_px: float, bead_
     Edge points of the mean image (both ways along their gradient) and of the moving region (along
     its inward normal) vote for centres one radius away (a Hough transform with the radius known).
     Each of the strongest candidates that leaves no more than 1 % of the moving pixels outside its
-    circle is sharpened on the rim's edge (:func:`refine_on_rim_edge`); the one whose circle the
+    circle is sharpened on the rim's inner edge (:func:`refine_on_rim_edge`: the wall's edges
+    beyond what moves, one step or the two edges of a band); the one whose circle the
     most rays see as an edge is the rim.  It fits if those edge points span an arc of at least
     15 deg with an rms distance under 1 px.
 
@@ -236,6 +240,7 @@ def find_axis(mean_img: np.ndarray, std_img: np.ndarray, radius_px: float, bead_
     mask = moving_mask(std_img, bead_px)
     if mask.mean() < 0.01:
         raise InputError(f"{where}: nothing moves in the first frames: no drum to find; give drum.centre_px")
+    still_std = float(np.median(std_img[~mask]) if (~mask).any() else np.percentile(std_img, 5.0))  # camera noise
     pad = int(math.ceil(radius_px)) + 2
     acc = np.zeros((rows_n + 2 * pad, cols_n + 2 * pad), np.float32)
 
@@ -262,7 +267,8 @@ def find_axis(mean_img: np.ndarray, std_img: np.ndarray, radius_px: float, bead_
         centre = np.array([c0 - pad, r0 - pad], float)
         if np.mean(np.hypot(mc - centre[0], mr - centre[1]) > radius_px + 3 * bead_px) > 0.01:
             continue
-        refined = refine_on_rim_edge(mean_img, centre, radius_px, bead_px, band_px=15.0)
+        refined = refine_on_rim_edge(mean_img, std_img, centre, radius_px, bead_px, band_px=15.0,
+                                     still_std=still_std)
         if refined is None:
             continue
         c, cols, rows = refined
@@ -291,59 +297,171 @@ def find_axis(mean_img: np.ndarray, std_img: np.ndarray, radius_px: float, bead_
     return fit
 
 
-def refine_on_rim_edge(mean_img: np.ndarray, centre: np.ndarray, radius_px: float, bead_px: float,
-                       band_px: float = 10.0):
-    """Sharpen an approximate axis on the rim's edge in the mean image (the wall does not move).
+RIM_GAP_PX = 2.0  # an edge closer than this beyond the drum's content blurs into the content's own edge
 
-    Along rays from the centre, every 0.25 deg where the circle is in the frame, the edge is the
-    strongest radial change of the lightly blurred mean image within ``band_px`` of the circle (to a
-    tenth of a pixel by a parabola through the peak); rays whose peak is weak (under half the median
-    peak) are dropped, and the centre is refitted with the radius known, dropping the rays whose edge
-    lies more than 3 robust sigmas off the circle (bead edges next to the wall) and refitting.
-    Twice, the band halving.
+
+def fit_concentric_circles(sets, radius_px: float, centre, rounds: int = 4):
+    """Centre of concentric circles through point sets: the first at ``radius_px``, each other at
+    ``radius_px + w_j`` with w_j free (a wall seen as a band: its inner and outer edges).
+
+    Gauss-Newton least squares on the radial residuals; after each solve the points of every set
+    more than 3 robust sigmas (at least 1 px) off their circle are dropped and the fit repeated.
+
+    Parameters
+    ----------
+    sets : list of (cols, rows) arrays (px), one per circle, the inner edge first.
+    radius_px : the first circle's radius; centre : starting (col, row).
 
     Returns
     -------
-    (centre, cols, rows) of the edge points, or None if too few rays see an edge.
+    (centre (2,), offsets w (len(sets),) with w[0] = 0, keep masks per set)
     """
-    rows_n, cols_n = mean_img.shape
-    img = cv2.GaussianBlur(mean_img.astype(np.float32), (0, 0), 1.0)
     c = np.array(centre, float)
-    pts = None
-    for band in (band_px, band_px / 2):
-        phi = np.radians(np.arange(0.0, 360.0, 0.25))
-        ex, ey = c[0] + radius_px * np.cos(phi), c[1] + radius_px * np.sin(phi)
-        inside = (ex > 3) & (ex < cols_n - 4) & (ey > 3) & (ey < rows_n - 4)  # the rim may hug the frame edge
-        phi = phi[inside]
-        if phi.size < 20:
-            return None
-        dr = np.arange(-band, band + 0.01, 0.5)
-        rad = radius_px + dr
-        mx = (c[0] + np.outer(np.cos(phi), rad)).astype(np.float32)
-        my = (c[1] + np.outer(np.sin(phi), rad)).astype(np.float32)
-        prof = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        d = np.abs(np.gradient(prof, axis=1))
-        d[(mx < 1) | (mx > cols_n - 2) | (my < 1) | (my > rows_n - 2)] = 0.0  # no edge outside the frame
-        k = np.clip(np.argmax(d, axis=1), 1, dr.size - 2)
-        i = np.arange(phi.size)
+    m = len(sets)
+    w = np.zeros(m)
+    keep = [np.ones(cols.size, bool) for cols, _ in sets]
+    for _ in range(rounds):
+        for _ in range(20):
+            J, res = [], []
+            for j, ((cols, rows), k) in enumerate(zip(sets, keep)):
+                dx, dy = cols[k] - c[0], rows[k] - c[1]
+                dist = np.hypot(dx, dy)
+                offs = np.zeros((dist.size, m - 1))
+                if j > 0:
+                    offs[:, j - 1] = -1.0
+                J.append(np.column_stack([-dx / dist, -dy / dist, offs]))
+                res.append(dist - radius_px - w[j])
+            step, *_ = np.linalg.lstsq(np.concatenate(J), -np.concatenate(res), rcond=None)
+            c += step[:2]
+            w[1:] += step[2:]
+            if np.hypot(*step[:2]) < 1e-4:
+                break
+        for j, (cols, rows) in enumerate(sets):
+            dev = np.abs(np.hypot(cols - c[0], rows - c[1]) - radius_px - w[j])
+            keep[j] = dev < max(1.0, 3.0 * 1.4826 * float(np.median(dev[keep[j]])))
+    return c, w, keep
+
+
+def rim_edges_along_rays(img: np.ndarray, spread: np.ndarray, still_std: float, centre, radius_px: float,
+                         band_px: float):
+    """Edge candidates of the wall along rays from ``centre``, one rising and one falling per ray.
+
+    Rays every 0.25 deg where the circle is in the frame, sampled every 0.5 px within ``band_px``
+    of the circle on the blurred mean image ``img`` and temporal spread ``spread``.  The drum's
+    content ends at the outermost sample that moves (spread above 3 ``still_std``); the wall lies
+    beyond it, so per polarity the edge is the strongest local maximum of the signed radial change
+    beyond the content (to a tenth of a pixel by a parabola).  Weak rays (under half the median
+    strength of their polarity) are dropped.
+
+    Returns
+    -------
+    list of two (cols, rows, strength, isolated) tuples, rising then falling (outward), where
+    ``isolated`` marks edges at least :data:`RIM_GAP_PX` beyond the content's end; None if fewer
+    than 20 rays are in the frame.
+    """
+    rows_n, cols_n = img.shape
+    c = np.asarray(centre, float)
+    phi = np.radians(np.arange(0.0, 360.0, 0.25))
+    ex, ey = c[0] + radius_px * np.cos(phi), c[1] + radius_px * np.sin(phi)
+    phi = phi[(ex > 3) & (ex < cols_n - 4) & (ey > 3) & (ey < rows_n - 4)]  # the rim may hug the frame edge
+    if phi.size < 20:
+        return None
+    dr = np.arange(-band_px, band_px + 0.01, 0.5)
+    rad = radius_px + dr
+    mx = (c[0] + np.outer(np.cos(phi), rad)).astype(np.float32)
+    my = (c[1] + np.outer(np.sin(phi), rad)).astype(np.float32)
+    prof = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    moving = cv2.remap(spread, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) > 3.0 * still_std
+    last = np.where(moving.any(axis=1), rad[dr.size - 1 - np.argmax(moving[:, ::-1], axis=1)], -np.inf)
+    grad = np.gradient(prof, axis=1)
+    grad[(mx < 1) | (mx > cols_n - 2) | (my < 1) | (my > rows_n - 2)] = 0.0  # no edge outside the frame
+    i = np.arange(phi.size)
+    out = []
+    for sign in (1.0, -1.0):
+        d = sign * grad
+        peak = np.zeros(d.shape, bool)
+        peak[:, 1:-1] = (d[:, 1:-1] >= d[:, :-2]) & (d[:, 1:-1] > d[:, 2:]) & (d[:, 1:-1] > 0)
+        peak &= rad[None, :] > last[:, None]
+        k = np.clip(np.argmax(np.where(peak, d, 0.0), axis=1), 1, dr.size - 2)
         y0, y1, y2 = d[i, k - 1], d[i, k], d[i, k + 1]
+        seen = peak[i, k]
         den = y0 - 2 * y1 + y2
-        sub = np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
-        r_edge = rad[k] + 0.5 * sub
-        strong = y1 > 0.5 * np.median(y1)
-        if strong.sum() < 20:
+        r_edge = rad[k] + 0.5 * np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
+        strong = seen & (y1 > 0.5 * np.median(y1[seen])) if seen.any() else seen
+        p, r = phi[strong], r_edge[strong]
+        out.append((c[0] + r * np.cos(p), c[1] + r * np.sin(p), y1[strong], r - last[strong] >= RIM_GAP_PX))
+    return out
+
+
+def refine_on_rim_edge(mean_img: np.ndarray, std_img: np.ndarray, centre: np.ndarray, radius_px: float,
+                       bead_px: float, band_px: float = 10.0, still_std: float | None = None):
+    """Sharpen an approximate axis on the rim's inner edge in the mean image (the wall does not move).
+
+    The wall is seen beyond the drum's content (what moves) as one edge (a step from the drum's
+    inside to the wall) or two (a band: the wall's inner edge, then its outer edge against the world
+    outside), of either polarity.  Along rays (:func:`rim_edges_along_rays`) the strongest rising
+    and the strongest falling change beyond the content are taken.  A polarity's edges are the
+    wall's if they line up: a circle of the known radius fits them (robustly) to under
+    ``MAX_RIM_RMS_PX`` rms, keeping over half of at least 20 rays, and they are at least a quarter as
+    strong as the strongest such set.  One such set: it is the inner edge, at radius L.  Two: they
+    are the band's two edges, fitted together as concentric circles (:func:`fit_concentric_circles`),
+    the inner one at L and the outer at L + w (w free, >= 0 decides which is inner: the wall's inner
+    edge is the one nearest the drum's content).  The inner edge is then taken only on rays where
+    it is isolated (:data:`RIM_GAP_PX` beyond the content's end; closer, the content's own edge
+    blurs into it and pushes it out), the outer edge on all rays.  Twice, the band halving.
+
+    Parameters
+    ----------
+    mean_img, std_img : (rows, cols) mean and temporal spread of the first frames (grey levels).
+    centre : approximate axis (col, row) px; radius_px : the drum's inner radius L (px).
+    still_std : the spread of still pixels (camera noise); default the median spread outside
+        :func:`moving_mask`.
+
+    Returns
+    -------
+    (centre, cols, rows): the centre and the rim's edge points, outer-edge points moved in by w onto
+    the inner circle; None if no edge set lines up.
+    """
+    img = cv2.GaussianBlur(mean_img.astype(np.float32), (0, 0), 1.0)
+    spread = cv2.GaussianBlur(std_img.astype(np.float32), (0, 0), 1.0)
+    if still_std is None:
+        still = ~moving_mask(std_img, bead_px)
+        still_std = float(np.median(std_img[still]) if still.any() else np.percentile(std_img, 5.0))
+    c = np.array(centre, float)
+    result = None
+    for band in (band_px, band_px / 2):
+        cands = rim_edges_along_rays(img, spread, still_std, c, radius_px, band)
+        if cands is None:
             return None
-        px_ = c[0] + r_edge[strong] * np.cos(phi[strong])
-        py_ = c[1] + r_edge[strong] * np.sin(phi[strong])
-        keep = np.ones(px_.size, bool)
-        for _ in range(3):  # rays through the beads next to the wall find bead edges: clip them
-            c = fit_circle_fixed_radius(px_[keep], py_[keep], radius_px, c)
-            res = np.abs(np.hypot(px_ - c[0], py_ - c[1]) - radius_px)
-            keep = res < max(1.0, 3.0 * 1.4826 * float(np.median(res[keep])))
-            if keep.sum() < 20:
-                return None
-        pts = (px_[keep], py_[keep])
-    return c, pts[0], pts[1]
+        lined_up = []
+        for cols, rows, strength, isolated in cands:
+            if cols.size < 20:
+                continue
+            cc, _, (keep,) = fit_concentric_circles([(cols, rows)], radius_px, c)
+            dev = np.hypot(cols[keep] - cc[0], rows[keep] - cc[1]) - radius_px
+            if keep.sum() >= 20 and keep.mean() > 0.5 and np.sqrt(np.mean(dev ** 2)) < MAX_RIM_RMS_PX:
+                lined_up.append((cols, rows, float(np.median(strength)), isolated))
+        if not lined_up:
+            return None
+        lined_up = [s for s in lined_up if s[2] >= 0.25 * max(t[2] for t in lined_up)]
+        if len(lined_up) == 2:
+            _, w, _ = fit_concentric_circles([s[:2] for s in lined_up], radius_px, c)
+            inner, outer = lined_up if w[1] >= 0 else lined_up[::-1]
+            iso = inner[3] if inner[3].sum() >= 20 else np.ones(inner[0].size, bool)
+            sets = [(inner[0][iso], inner[1][iso]), outer[:2]]
+        else:
+            sets = [lined_up[0][:2]]
+        c, w, keep = fit_concentric_circles(sets, radius_px, c)
+        if sum(int(k.sum()) for k in keep) < 20:
+            return None
+        cols, rows = [], []
+        for (sc, sr), k, wj in zip(sets, keep, w):
+            dx, dy = sc[k] - c[0], sr[k] - c[1]
+            f = 1.0 - wj / np.hypot(dx, dy)
+            cols.append(c[0] + f * dx)
+            rows.append(c[1] + f * dy)
+        result = (c, np.concatenate(cols), np.concatenate(rows))
+    return result
 
 
 def check_axis(mean_img: np.ndarray, std_img: np.ndarray, geom: ViewGeometry, bead_px: float,
@@ -393,12 +511,170 @@ def compare_turned(prev: np.ndarray, cur: np.ndarray, warps: list, box: tuple[in
     """
     x0, y0, x1, y1 = box
     c, p = cur[y0:y1, x0:x1], prev[y0:y1, x0:x1]
-    if not warps:
-        return changed(p, c, threshold, kernel) | changed(c, p, threshold, kernel)
     size = (x1 - x0, y1 - y0)
-    prev_w = cv2.warpAffine(prev, warps[0], size, flags=INTERPOLATION, borderMode=cv2.BORDER_REPLICATE)
-    cur_b = cv2.warpAffine(cur, warps[1], size, flags=INTERPOLATION, borderMode=cv2.BORDER_REPLICATE)
+    prev_w = turn(prev, warps[0], size) if warps else p
+    cur_b = turn(cur, warps[1], size) if warps else c
+    if warps and kernel is None and cur.dtype == np.uint8 and isinstance(threshold, np.ndarray):
+        return changed_either_u8(prev_w, cur_b, cur, prev, x0, y0, threshold)  # the same flags in one pass
     return changed(prev_w, c, threshold, kernel) | changed(cur_b, p, threshold, kernel)
+
+
+def compare_pieces(prev: np.ndarray, cur: np.ndarray, pieces: list, threshold, kernel, flags: np.ndarray) -> None:
+    """OR into ``flags`` (uint8, the crop's shape) the flags of one comparison of frames i - k and i
+    in every piece (y0, y1, x0, x1, warps) of the crop: :func:`compare_turned` on each.
+
+    uint8 frames with a threshold table and no tolerance take one compiled call for all the pieces
+    (:func:`flag_turned_u8`; the work per piece is small enough for Python's per-call cost to count).
+    """
+    if not pieces:
+        return
+    fast = kernel is None and cur.dtype == np.uint8 and isinstance(threshold, np.ndarray) and all(
+        len(Ms) == 2 and abs(Ms[0][0, 1]) < 0.7 and abs(Ms[1][0, 1]) < 0.7 for *_, Ms in pieces)
+    if fast:
+        boxes = np.array([piece[:4] for piece in pieces], np.int64)
+        mats = np.array([piece[4] for piece in pieces], np.float64)
+        flag_turned_u8(prev, cur, boxes, mats, threshold, flags)
+        return
+    for y0, y1, x0, x1, Ms in pieces:
+        flags[y0:y1, x0:x1] |= compare_turned(prev, cur, Ms, (x0, y0, x1, y1), threshold, kernel)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def flag_turned_u8(prev, cur, boxes, mats, table, flags):
+    """:func:`compare_pieces` compiled: for each box (y0, y1, x0, x1) of ``boxes`` (n, 4), frame i - k
+    (``prev``) turned by mats[b, 0] and frame i (``cur``) by mats[b, 1] (2x3 maps shifted to the
+    box), flagged as :func:`changed_either_u8` and OR-ed into ``flags``."""
+    for n in range(boxes.shape[0]):
+        y0, y1, x0, x1 = boxes[n, 0], boxes[n, 1], boxes[n, 2], boxes[n, 3]
+        prev_w = turn_cubic_u8(prev, mats[n, 0], x1 - x0, y1 - y0)
+        cur_b = turn_cubic_u8(cur, mats[n, 1], x1 - x0, y1 - y0)
+        f = changed_either_u8(prev_w, cur_b, cur, prev, x0, y0, table)
+        flags[y0:y1, x0:x1] |= f
+
+
+def turn(img: np.ndarray, M: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``img`` (rows, cols) moved by the affine map M (2x3, cv2's source-to-output convention) onto an
+    output of ``size`` = (width, height): bicubic, the border replicated (as ``cv2.warpAffine`` with
+    INTER_CUBIC and BORDER_REPLICATE, to one grey level).
+
+    uint8 frames under a rotation of less than 45 deg take :func:`turn_cubic_u8` (about 3x faster
+    here than cv2's bicubic, which is not vectorised); other frames cv2.
+    """
+    if img.dtype == np.uint8 and abs(M[0, 1]) < 0.7 and img.flags.c_contiguous:
+        return turn_cubic_u8(img, M, size[0], size[1])
+    return cv2.warpAffine(img, M, size, flags=INTERPOLATION, borderMode=cv2.BORDER_REPLICATE)
+
+
+@numba.njit(inline="always")
+def _cubic_weights(t):
+    """The four Keys cubic weights (a = CUBIC_A) of the taps at -1, 0, 1, 2 for a sample at 0 <= t < 1."""
+    a = CUBIC_A
+    s = 1.0 - t
+    w1 = ((a + 2.0) * t - (a + 3.0)) * t * t + 1.0
+    w2 = ((a + 2.0) * s - (a + 3.0)) * s * s + 1.0
+    t1 = t + 1.0
+    w0 = ((a * t1 - 5.0 * a) * t1 + 8.0 * a) * t1 - 4.0 * a
+    return np.float32(w0), np.float32(w1), np.float32(w2), np.float32(1.0 - w0 - w1 - w2)
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
+def _row_taps(row, out, xs, xe, off, w0, w1, w2, w3):
+    """out[x] = sum_i w_i row[x + off - 1 + i] for xs <= x < xe, every tap inside the row (slices:
+    numba vectorises the loop only without negative-index checks)."""
+    r = row[xs + off - 1:xe + off + 2]
+    o = out[xs:xe]
+    for x in range(xe - xs):
+        o[x] = w0 * np.float32(r[x]) + w1 * np.float32(r[x + 1]) + w2 * np.float32(r[x + 2]) + w3 * np.float32(r[x + 3])
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _row_taps_clamped(row, out, xs, xe, off, w0, w1, w2, w3):
+    """:func:`_row_taps` with the taps clamped to the row (the border replicated)."""
+    n = row.size - 1
+    for x in range(xs, xe):
+        i = x + off
+        out[x] = (w0 * np.float32(row[min(max(i - 1, 0), n)]) + w1 * np.float32(row[min(max(i, 0), n)])
+                  + w2 * np.float32(row[min(max(i + 1, 0), n)]) + w3 * np.float32(row[min(max(i + 2, 0), n)]))
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
+def _column_taps(t, e0, e1, e2, e3, out):
+    """out[y, x] = sum_i e_i[x] t[y + i, x], rounded and saturated to uint8."""
+    for y in range(out.shape[0]):
+        a0, a1, a2, a3, o = t[y], t[y + 1], t[y + 2], t[y + 3], out[y]
+        for x in range(o.size):
+            val = e0[x] * a0[x] + e1[x] * a1[x] + e2[x] * a2[x] + e3[x] * a3[x]
+            o[x] = np.uint8(min(max(val + np.float32(0.5), np.float32(0.0)), np.float32(255.0)))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def turn_cubic_u8(src, M, width, height):
+    """uint8 ``src`` moved by the affine map M (2x3, source to output) onto (height, width): bicubic.
+
+    Scheme: output pixel (x, y) samples src at (u, v) = M^-1 (x, y) with the Keys cubic (a = -0.75,
+    third order; cv2.INTER_CUBIC's kernel), the border replicated.  The 2-D kernel is applied as
+    two 1-D passes (Catmull-Smith): along each source row j at the column where the output column
+    x meets that row, then down each output column at v.  (Along the tilted output column rather
+    than at one u for all four rows: the same order, exact for the map.)  For a near-rigid map the
+    sample step along a row is constant and ~1 px, so runs of pixels share their weights and the
+    taps are contiguous (vectorised loops): the weights are taken at the middle of runs short
+    enough that no sample moves by more than TURN_DRIFT_PX.  Needs |M[0, 1]| < M[1, 1] (turns of
+    less than 45 deg).
+    """
+    rows_n, cols_n = src.shape
+    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]  # the inverse map, (u, v) = (a x + b y + c, d x + e y + f)
+    a, b, d, e = M[1, 1] / det, -M[0, 1] / det, -M[1, 0] / det, M[0, 0] / det
+    c = -(a * M[0, 2] + b * M[1, 2])
+    f = -(d * M[0, 2] + e * M[1, 2])
+    xl, yl = width - 1, height - 1
+    lo = min(f, d * xl + f, e * yl + f, d * xl + e * yl + f)
+    hi = max(f, d * xl + f, e * yl + f, d * xl + e * yl + f)
+    j0 = int(math.floor(lo)) - 2  # the source rows the output needs, with the taps and a margin
+    tmp = np.empty((int(math.floor(hi)) + 4 - j0, width), np.float32)
+    # pass 1: on source row j, output column x meets it at u = du x + b (j - f) / e + c
+    du = a - b * d / e
+    seg = width if abs(du - 1.0) * width < TURN_DRIFT_PX else max(1, int(TURN_DRIFT_PX / abs(du - 1.0)))
+    for jj in range(tmp.shape[0]):
+        j = j0 + jj
+        row = src[min(max(j, 0), rows_n - 1)]
+        u0 = b * (j - f) / e + c
+        for xs in range(0, width, seg):
+            xe = min(xs + seg, width)
+            xm = (xs + xe - 1) // 2
+            um = u0 + du * xm
+            fu = math.floor(um)
+            w0, w1, w2, w3 = _cubic_weights(um - fu)
+            off = int(fu) - xm  # tap 0 of pixel x is column x + off
+            i0 = min(max(xs, 1 - off), xe)  # [i0, i1): all four taps inside the row
+            i1 = max(min(xe, cols_n - 2 - off), i0)
+            _row_taps_clamped(row, tmp[jj], xs, i0, off, w0, w1, w2, w3)
+            _row_taps(row, tmp[jj], i0, i1, off, w0, w1, w2, w3)
+            _row_taps_clamped(row, tmp[jj], i1, xe, off, w0, w1, w2, w3)
+    # pass 2: down output column x at v = d x + e y + f, e ~ 1: blocks of rows share the weights
+    out = np.empty((height, width), np.uint8)
+    ew = np.empty((4, width), np.float32)
+    kk = np.empty(width, np.int64)
+    starts = np.empty(width + 1, np.int64)
+    blk = height if abs(e - 1.0) * height < TURN_DRIFT_PX else max(1, int(TURN_DRIFT_PX / abs(e - 1.0)))
+    for ys in range(0, height, blk):
+        ye = min(ys + blk, height)
+        ym = (ys + ye - 1) // 2
+        n_runs = 0
+        for x in range(width):
+            v = d * x + e * ym + f
+            fv = math.floor(v)
+            ew[0, x], ew[1, x], ew[2, x], ew[3, x] = _cubic_weights(v - fv)
+            kk[x] = int(fv) - 1 - j0 - ym  # tmp row of tap 0 at output row y: kk[x] + y
+            if x == 0 or kk[x] != kk[x - 1]:  # runs of columns with the same tap rows
+                starts[n_runs] = x
+                n_runs += 1
+        starts[n_runs] = width
+        for r in range(n_runs):
+            xs, xe = starts[r], starts[r + 1]
+            k = kk[xs]
+            _column_taps(tmp[k + ys:k + ye + 3, xs:xe], ew[0, xs:xe], ew[1, xs:xe], ew[2, xs:xe], ew[3, xs:xe],
+                         out[ys:ye, xs:xe])
+    return out
 
 
 def band_rects(region: np.ndarray, margin_px: float, strip: int = 32) -> list[tuple[int, int, int, int]]:
@@ -470,6 +746,23 @@ def changed(prev_w: np.ndarray, cur: np.ndarray, threshold, kernel: np.ndarray |
         thr = cv2.LUT(level, threshold) if cur.dtype == np.uint8 else threshold[level]
         return (d > thr).astype(np.uint8)
     return (d > threshold).astype(np.uint8)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def changed_either_u8(prev_w, cur_b, cur, prev, x0, y0, table):
+    """``changed(prev_w, c, table, None) | changed(cur_b, p, table, None)`` in one pass (the same flags,
+    uint8 0/1), c and p the box of ``cur`` and ``prev`` (whole uint8 frames) at column x0, row y0 that
+    ``prev_w`` and ``cur_b`` (the turned frames, shape of the box) cover; ``table``: the uint8
+    threshold per grey level (:func:`noise_threshold`).  (Whole frames and an offset: one compiled
+    signature for every box.)"""
+    rows_n, cols_n = prev_w.shape
+    out = np.empty((rows_n, cols_n), np.uint8)
+    for y in range(rows_n):
+        for x in range(cols_n):
+            a, b = np.int32(cur[y0 + y, x0 + x]), np.int32(prev_w[y, x])
+            g, h = np.int32(prev[y0 + y, x0 + x]), np.int32(cur_b[y, x])
+            out[y, x] = (a - b > table[max(a, b)]) or (g - h > table[max(g, h)])
+    return out
 
 
 def noise_threshold(prev_w: np.ndarray, cur: np.ndarray, valid: np.ndarray, k: float = 6.0):
@@ -553,19 +846,26 @@ def layer_region(flags: np.ndarray, valid: np.ndarray, closing: np.ndarray) -> n
 
 
 def column_edges(region: np.ndarray, valid: np.ndarray, crop: tuple[int, int], width: int,
-                 geom: ViewGeometry) -> tuple[np.ndarray, np.ndarray]:
+                 geom: ViewGeometry, reach_px: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Per pixel column of the full frame: Z of the region's lower (H) and upper (S) edges (mm, NaN if unseen).
 
     An edge is taken at the outer boundary of the extreme pixel (half a pixel out).  It is not a
-    profile point if the pixel beyond it is outside the analysed area (frame border or rim margin).
+    profile point if the pixel beyond it is outside the analysed area (frame border or rim margin),
+    nor if it lies within ``reach_px`` (the closing's radius) of the border of ``region``'s array:
+    the dilation-erosion there takes what lies beyond the array as set, so a sloping edge meeting
+    the frame's side stays dilated, H up to a closing radius low (3 mm measured at the inner end of
+    a left half, which turned the appendix C slope there to 1 deg).  (At the rim the flags beyond
+    it are zeros inside the array: the closing sees both sides and P stays a profile point.)
     """
     rows_n = region.shape[0]
     has = region.any(axis=0)
     top = np.argmax(region, axis=0)
     bottom = rows_n - 1 - np.argmax(region[::-1], axis=0)
     cols = np.arange(region.shape[1])
-    above_ok = (top > 0) & valid[np.maximum(top - 1, 0), cols]
-    below_ok = (bottom < rows_n - 1) & valid[np.minimum(bottom + 1, rows_n - 1), cols]
+    away = np.minimum(cols, region.shape[1] - 1 - cols) >= reach_px  # from the array's sides
+    above_ok = (top > 0) & valid[np.maximum(top - 1, 0), cols] & away & (top >= reach_px)
+    below_ok = (bottom < rows_n - 1) & valid[np.minimum(bottom + 1, rows_n - 1), cols] & away & \
+        (bottom <= rows_n - 1 - reach_px)
     ps, cy = geom.pixel_size_mm, geom.centre_px[1] - crop[0]
     S = np.where(has & above_ok, (cy - (top - 0.5)) * ps, np.nan)
     H = np.where(has & below_ok, (cy - (bottom + 0.5)) * ps, np.nan)
@@ -672,6 +972,7 @@ def extract_interfaces(src, geom: ViewGeometry, settings: ExtractSettings, *, be
             if len(ring) >= k:
                 prev = ring[-k]
                 if threshold is None or offset_px <= 0:
+                    # cv2's warp here, as before: the noise fit moves with a grey level of rounding
                     prev_w = cv2.warpAffine(prev, warps_of[0][0], size, flags=INTERPOLATION,
                                             borderMode=cv2.BORDER_REPLICATE) if warps else prev
                     if threshold is None:
@@ -685,9 +986,7 @@ def extract_interfaces(src, geom: ViewGeometry, settings: ExtractSettings, *, be
                 for j, L in enumerate(lags):
                     if len(ring) < L:
                         continue
-                    for y0, y1, x0, x1, Ms in pieces_of[j]:
-                        flags[j, y0:y1, x0:x1] |= compare_turned(ring[-L], cur, Ms, (x0, y0, x1, y1),
-                                                                 threshold, kernel)
+                    compare_pieces(ring[-L], cur, pieces_of[j], threshold, kernel, flags[j])
             ring.append(cur)
         regions = [layer_region(f, v, closing) if pieces else None
                    for f, v, pieces in zip(flags, valid_of, pieces_of)]
@@ -709,7 +1008,8 @@ def extract_interfaces(src, geom: ViewGeometry, settings: ExtractSettings, *, be
             valid = valid_of[0]
         for j, region in enumerate(regions):
             if region is not None:
-                H_b[j, b], S_b[j, b] = column_edges(region, valid_of[j], crop, shape[1], geom)
+                H_b[j, b], S_b[j, b] = column_edges(region, valid_of[j], crop, shape[1], geom,
+                                                    closing.shape[0] // 2)
     level = threshold_at(threshold, report_level)
     prof = average_bursts(H_b[0], S_b[0], geom, shape[1], level, s.min_bursts, where)
     prof = dataclasses.replace(prof, lag_frames=k)

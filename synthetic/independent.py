@@ -7,8 +7,8 @@ This module shares no code and no modelling choices with ``synthetic/slice.py``,
   two beads deep between glass plates, sheared with the measured velocity law, seen through the
   front glass (:func:`render_independent_slice`);
 - a half-drum movie (section V): a half-filled drum whose bed turns rigidly while a layer above a
-  straight interface streams downhill with the steady mass balance of eq. 6
-  (:func:`render_independent_drum`).
+  straight (chord) or curved (circular arc) interface streams downhill with the steady mass
+  balance of eq. 6 (:func:`render_independent_drum`).
 
 Both write 8-bit PNG frames, a ``scene.toml`` for drumflow and a ``truth.h5``. Pixel convention
 (OpenCV, trackpy): the centre of the top-left pixel is (0, 0), x = column, y = row (downwards).
@@ -44,10 +44,12 @@ __all__ = [
     "SliceView",
     "SliceDynamics",
     "DrumChord",
+    "DrumArc",
     "render_independent_slice",
     "render_independent_drum",
     "slice_velocity_mm_per_s",
     "drum_chord_geometry",
+    "drum_arc_geometry",
     "drum_truth_profiles",
     "advance_drum_beads",
     "score_slice_run",
@@ -900,6 +902,15 @@ class DrumChord:
         c, sn = math.cos(th), math.sin(th)
         return X * c + Z * sn, -X * sn + Z * c + self.r0_mm
 
+    def to_layer(self, X: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s, zeta), the interface coordinates shared with :class:`DrumArc`."""
+        return self.to_chord(X, Z)
+
+    def domain_area_mm2(self) -> float:
+        """The centres' circulating domain: the disc segment within L_c below the chord plus the layer."""
+        seg = self.Lc_mm ** 2 * math.acos(self.r0_mm / self.Lc_mm) - self.r0_mm * self.l_mm
+        return seg + 0.5 * math.pi * self.l_mm * float(self.R_mm(0.0))
+
 
 def drum_chord_geometry(*, diameter_mm: float, bead_diameter_mm: float, omega_rpm: float, p_per_s: float,
                         scenario: str, theta_deg: float, r0_mm: float | None) -> DrumChord:
@@ -993,26 +1004,391 @@ def _advance_drum(X, Z, dt, r0, theta, a, b):
         Z[i] = z
 
 
-def advance_drum_beads(geom: DrumChord, X_mm: np.ndarray, Z_mm: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact positions after dt_s of centres at (X_mm, Z_mm), canonical frame. Returns new arrays."""
+def advance_drum_beads(geom: DrumChord | DrumArc, X_mm: np.ndarray, Z_mm: np.ndarray,
+                       dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Positions after dt_s of centres at (X_mm, Z_mm), canonical frame. Returns new arrays.
+
+    Chord: closed form (exact). Arc: exact streamlines, time along them to round-off
+    (see :func:`_advance_arc`).
+    """
     X = np.array(X_mm, dtype=np.float64, copy=True)
     Z = np.array(Z_mm, dtype=np.float64, copy=True)
-    _advance_drum(X, Z, float(dt_s), geom.r0_mm, math.radians(geom.theta_deg), 2 * geom.p_eff_per_s,
-                  geom.omega_per_s)
+    _advance_in_place(geom, X, Z, float(dt_s))
     return X, Z
 
 
-def _drum_initial_packing(rng: np.random.Generator, geom: DrumChord, d: float, gap: float, phi: float,
-                          d_min: float) -> np.ndarray:
+def _advance_in_place(geom: DrumChord | DrumArc, X: np.ndarray, Z: np.ndarray, dt_s: float) -> None:
+    """Move centres X, Z (N,) float64 in place by dt_s with the geometry's flow."""
+    if isinstance(geom, DrumArc):
+        _advance_arc(X, Z, dt_s, geom.r0_mm, math.radians(geom.theta_deg), geom.arc_radius_mm,
+                     geom.omega_per_s, geom.p_per_s, geom.scenario == "b", _GL_NODES, _GL_WEIGHTS)
+    else:
+        _advance_drum(X, Z, dt_s, geom.r0_mm, math.radians(geom.theta_deg), 2 * geom.p_eff_per_s,
+                      geom.omega_per_s)
+
+
+# ------------------------------------------------------------------------------ drum: curved interface
+
+_GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(5)
+
+
+def _lens_area(r1: float, r2: float, c: float) -> float:
+    """Area (mm^2) of the intersection of two discs of radii r1, r2 whose centres are c apart."""
+    if c >= r1 + r2:
+        return 0.0
+    if c <= abs(r1 - r2):
+        return math.pi * min(r1, r2) ** 2
+    # half the common chord, and each centre's signed distance to it: two circular segments
+    # r^2 a - hc d with a = atan2(hc, d) (not acos, which loses digits for a nearly flat arc)
+    hc = math.sqrt((-c + r1 + r2) * (c + r1 - r2) * (c - r1 + r2) * (c + r1 + r2)) / (2 * c)
+    d1 = (c * c + r1 * r1 - r2 * r2) / (2 * c)
+    d2 = c - d1
+    return r1 * r1 * math.atan2(hc, d1) - hc * d1 + r2 * r2 * math.atan2(hc, d2) - hc * d2
+
+
+@dataclass(frozen=True)
+class DrumArc:
+    """A drum whose static/flowing interface is a circular arc, in the canonical frame (omega > 0).
+
+    The arc has radius ``Ra`` and its centre ``C = (Ra - r0) n`` on the line through the drum axis
+    along ``n = (-sin th_m, cos th_m)``: the arc's middle M = -r0 n is r0 below the axis, its slope
+    there is th_m (``theta_deg``), and its sag points down (centre above), so the slope
+    ``theta = th_m + phi`` grows towards the top point P and falls towards the bottom point Q.
+    Natural (polar) coordinates about C: ``psi`` the polar angle, ``phi = psi - (th_m - pi/2)`` (0 at
+    M, uphill positive), ``s = Ra phi`` the arc length along the interface and ``zeta = Ra - |x - C|``
+    the height above it along its normal. With ``c = Ra - r0``, the interface point at phi lies
+    ``|x_i|^2 = c^2 + Ra^2 - 2 Ra c cos(phi)`` from the axis, so eq. 6 integrates to
+    ``q = (|Omega|/2)(L_c^2 - |x_i|^2) = |Omega| Ra c (cos phi - cos phi_max)`` (P, Q at
+    ``|x_i| = L_c = L - d/2``, the centres' wall). The layer ``0 < zeta < R(phi)`` has
+    ``q = p_eff(theta) R^2``, ``p_eff = p`` (scenario a) or ``p sqrt(sin theta)`` (b).
+
+    Flow: the streamfunction ``Psi = -|Omega| |x|^2 / 2`` in the bed (rigid rotation) and
+    ``Psi = -|Omega| |x_i(phi)|^2 / 2 - p_eff(phi) zeta^2`` in the layer (continuous at the
+    interface, so is the normal velocity), with ``u_psi = -dPsi/dr = -2 p_eff zeta`` (downhill, mean
+    p_eff R, flux p_eff R^2 through every radial line) and
+    ``u_r = (1/r) dPsi/dpsi = (1/r) [|Omega| Ra (C_x sin psi - C_z cos psi) - p_eff'(psi) zeta^2]``
+    from continuity. The free surface is the streamline ``Psi = -|Omega| L_c^2 / 2``. A centre that
+    turns with the bed on the circle |x| = rho (|r0| < rho <= L_c) enters the layer at
+    ``phi = +phi_rho`` (``cos phi_rho = (c^2 + Ra^2 - rho^2) / (2 Ra c)``), follows
+    ``zeta^2 = |Omega| Ra c (cos phi - cos phi_rho) / p_eff(phi)`` down to ``phi = -phi_rho`` and
+    returns to the same bed circle: beads are exchanged between bed and layer, never created.
+    """
+
+    L_mm: float
+    Lc_mm: float
+    r0_mm: float
+    theta_deg: float       # slope at the arc's middle M
+    omega_per_s: float     # |Omega|
+    p_per_s: float
+    scenario: str
+    arc_radius_mm: float
+
+    @property
+    def c_mm(self) -> float:
+        """Distance from the drum axis to the arc's centre."""
+        return self.arc_radius_mm - self.r0_mm
+
+    @property
+    def centre_mm(self) -> tuple[float, float]:
+        th = math.radians(self.theta_deg)
+        return -self.c_mm * math.sin(th), self.c_mm * math.cos(th)
+
+    @property
+    def phi_max(self) -> float:
+        """Half the arc's opening angle (rad) between the centres' wall points Q and P."""
+        # 1 - cos(phi_max) = (L_c^2 - r0^2) / (2 Ra c), in the half-angle form that keeps its digits
+        return 2 * math.asin(math.sqrt((self.Lc_mm ** 2 - self.r0_mm ** 2) / (4 * self.arc_radius_mm * self.c_mm)))
+
+    @property
+    def l_mm(self) -> float:
+        """Half the interface's length (arc length from M to P or Q)."""
+        return self.arc_radius_mm * self.phi_max
+
+    def p_eff_per_s(self, phi: np.ndarray) -> np.ndarray:
+        """Closure coefficient at arc angle phi (rad): p or p sqrt(sin theta), theta = th_m + phi."""
+        phi = np.asarray(phi, dtype=np.float64)
+        if self.scenario == "a":
+            return np.full_like(phi, self.p_per_s)
+        return self.p_per_s * np.sqrt(np.sin(math.radians(self.theta_deg) + phi))
+
+    def R_mm(self, s_mm: np.ndarray) -> np.ndarray:
+        """Layer thickness along the normal at arc length s (NaN beyond the interface)."""
+        phi = np.asarray(s_mm, dtype=np.float64) / self.arc_radius_mm
+        inside = np.abs(phi) <= self.phi_max
+        ph = np.clip(phi, -self.phi_max, self.phi_max)
+        pm = self.phi_max
+        q = (self.omega_per_s * self.arc_radius_mm * self.c_mm
+             * 2 * np.sin(0.5 * (pm + ph)) * np.sin(0.5 * (pm - ph)))  # cos(phi) - cos(phi_max)
+        return np.where(inside, np.sqrt(np.maximum(q, 0.0) / self.p_eff_per_s(ph)), np.nan)
+
+    def to_xz(self, s: np.ndarray, zeta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Cx, Cz = self.centre_mm
+        psi = math.radians(self.theta_deg) - 0.5 * math.pi + np.asarray(s) / self.arc_radius_mm
+        r = self.arc_radius_mm - np.asarray(zeta)
+        return Cx + r * np.cos(psi), Cz + r * np.sin(psi)
+
+    def to_layer(self, X: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s, zeta): arc length from M (uphill positive) and height above the interface."""
+        Cx, Cz = self.centre_mm
+        psi_m = math.radians(self.theta_deg) - 0.5 * math.pi
+        dX, dZ = np.asarray(X) - Cx, np.asarray(Z) - Cz
+        phi = (np.arctan2(dZ, dX) - psi_m + math.pi) % (2 * math.pi) - math.pi
+        return self.arc_radius_mm * phi, self.arc_radius_mm - np.hypot(dX, dZ)
+
+    def layer_area_mm2(self) -> float:
+        """Area of the layer, int (Ra R - R^2/2) dphi, by 40-point Gauss-Legendre in chi.
+
+        The substitution phi = phi_max cos(chi) removes the square-root ends, so the integrand is
+        smooth and the quadrature converges spectrally (round-off level here).
+        """
+        x, w = np.polynomial.legendre.leggauss(40)
+        chi = 0.5 * math.pi * (x + 1)
+        phi = self.phi_max * np.cos(chi)
+        R = self.R_mm(self.arc_radius_mm * phi)
+        f = (self.arc_radius_mm * R - 0.5 * R * R) * self.phi_max * np.sin(chi)
+        return float(0.5 * math.pi * np.sum(w * f))
+
+    def bed_area_mm2(self, radius_mm: float) -> float:
+        """Area of the disc of the given radius (about the axis) below the arc."""
+        return math.pi * radius_mm ** 2 - _lens_area(radius_mm, self.arc_radius_mm, self.c_mm)
+
+    def domain_area_mm2(self) -> float:
+        """The centres' circulating domain: the bed within L_c plus the layer."""
+        return self.bed_area_mm2(self.Lc_mm) + self.layer_area_mm2()
+
+
+def drum_arc_geometry(*, diameter_mm: float, bead_diameter_mm: float, omega_rpm: float, p_per_s: float,
+                      scenario: str, theta_deg: float, arc_radius_mm: float, r0_mm: float | None) -> DrumArc:
+    """The canonical arc geometry; r0 = None fills half the drum's area (bed + layer).
+
+    Half filling: ``pi L^2 - lens(L, Ra, c) + A_layer = pi L^2 / 2`` (the disc below the arc plus
+    the layer, as for the chord), solved for r0 (Brent). The slope must stay in (5, 85) deg along
+    the whole interface (scenario b needs sin theta > 0), else InputError.
+    """
+    if scenario not in ("a", "b"):
+        raise InputError(f"render_independent_drum: scenario = {scenario!r} must be 'a' or 'b'")
+    L = diameter_mm / 2
+    Lc = L - bead_diameter_mm / 2
+    if not arc_radius_mm >= L:
+        raise InputError(f"render_independent_drum: arc_radius_mm = {arc_radius_mm} must be >= the drum radius {L}")
+    om = abs(omega_rpm) * 2 * math.pi / 60
+
+    def make(r0: float) -> DrumArc:
+        return DrumArc(L, Lc, float(r0), theta_deg, om, p_per_s, scenario, float(arc_radius_mm))
+
+    def fill_excess(r0: float) -> float:
+        g = make(r0)
+        return g.bed_area_mm2(L) + g.layer_area_mm2() - 0.5 * math.pi * L ** 2
+
+    def slopes_ok(r0: float) -> bool:
+        half = math.degrees(make(r0).phi_max)
+        return 5.0 < theta_deg - half and theta_deg + half < 85.0
+
+    if r0_mm is None:
+        lo, hi = -0.8 * Lc, 0.8 * Lc
+        if not (slopes_ok(lo) and slopes_ok(hi) and fill_excess(lo) > 0 > fill_excess(hi)):
+            raise InputError(f"render_independent_drum: arc_radius_mm = {arc_radius_mm} with theta_deg = "
+                             f"{theta_deg} cannot fill half the drum with slopes in (5, 85) deg")
+        r0_mm = brentq(fill_excess, lo, hi, xtol=1e-9)
+    if not -0.9 * Lc < r0_mm < 0.9 * Lc:
+        raise InputError(f"render_independent_drum: r0_mm = {r0_mm} must lie in (-{0.9 * Lc:.1f}, {0.9 * Lc:.1f})")
+    if not slopes_ok(r0_mm):
+        half = math.degrees(make(r0_mm).phi_max)
+        raise InputError(f"render_independent_drum: arc_radius_mm = {arc_radius_mm} gives slopes "
+                         f"{theta_deg - half:.1f} to {theta_deg + half:.1f} deg, outside (5, 85)")
+    return make(r0_mm)
+
+
+@numba.njit(cache=True)
+def _arc_dt_dchi(chi, phi_r, Ra, c, om, p, theta_m, scen_b):
+    """dt/dchi along the layer streamline of bed radius rho (phi_rho = phi_r), phi = phi_r cos chi.
+
+    From dpsi/dt = -2 p_eff zeta / (Ra - zeta) and zeta^2 = |Omega| Ra c G / p_eff with
+    ``G = cos phi - cos phi_r = 2 sin(phi_r cos^2(chi/2)) sin(phi_r sin^2(chi/2))`` (written as a
+    product: no cancellation). zeta ~ sin chi at both ends, so dt/dchi is smooth and positive.
+    """
+    phi = phi_r * math.cos(chi)
+    pe = p * math.sqrt(math.sin(theta_m + phi)) if scen_b else p
+    ch = math.cos(0.5 * chi)
+    sh = math.sin(0.5 * chi)
+    G = 2.0 * math.sin(phi_r * ch * ch) * math.sin(phi_r * sh * sh)
+    zeta = math.sqrt(om * Ra * c * G / pe)
+    return (Ra - zeta) * phi_r * math.sin(chi) / (2.0 * pe * zeta)
+
+
+@numba.njit(cache=True)
+def _arc_time(chi0, chi1, phi_r, Ra, c, om, p, theta_m, scen_b, xg, wg):
+    """Time to go from chi0 to chi1 (chi0 <= chi1) on a layer streamline: composite Gauss-Legendre.
+
+    Panels of at most 0.1 rad with the 5 nodes (xg, wg): order 10 per panel on an integrand
+    analytic about 1 rad around the real axis (for slopes above 5 deg), so ~1e-16 relative.
+    """
+    n = 1 + int((chi1 - chi0) / 0.1)
+    h = (chi1 - chi0) / n
+    total = 0.0
+    for k in range(n):
+        a = chi0 + k * h
+        for j in range(xg.shape[0]):
+            total += wg[j] * _arc_dt_dchi(a + 0.5 * h * (xg[j] + 1.0), phi_r, Ra, c, om, p, theta_m, scen_b)
+    return 0.5 * h * total
+
+
+@numba.njit(cache=True)
+def _arc_layer_step(chi0, rem, phi_r, Ra, c, om, p, theta_m, scen_b, xg, wg):
+    """Advance chi from chi0 by the time rem; returns (chi1, time used).
+
+    chi1 solves ``T(chi0, chi1) = rem`` by Newton's method safeguarded by bisection in
+    [chi0, pi] (T from :func:`_arc_time`, dT/dchi1 = dt/dchi); if the exit chi = pi is reached
+    first, returns (pi, T(chi0, pi)).
+    """
+    pi = math.pi
+    f0 = _arc_dt_dchi(min(max(chi0, 1e-6), pi - 1e-6), phi_r, Ra, c, om, p, theta_m, scen_b)
+    guess = chi0 + rem / f0
+    if guess >= chi0 + 0.5 * (pi - chi0):
+        t_exit = _arc_time(chi0, pi, phi_r, Ra, c, om, p, theta_m, scen_b, xg, wg)
+        if rem >= t_exit:
+            return pi, t_exit
+    lo, hi = chi0, pi
+    x = min(guess, 0.5 * (chi0 + pi))
+    for _ in range(100):
+        F = _arc_time(chi0, x, phi_r, Ra, c, om, p, theta_m, scen_b, xg, wg) - rem
+        if F > 0.0:
+            hi = x
+        else:
+            lo = x
+        xn = x - F / _arc_dt_dchi(x, phi_r, Ra, c, om, p, theta_m, scen_b)
+        if not (lo < xn < hi):
+            xn = 0.5 * (lo + hi)
+        if abs(xn - x) <= 1e-14 * (1.0 + x):
+            x = xn
+            break
+        x = xn
+    if x > pi - 1e-12:
+        t_exit = _arc_time(chi0, pi, phi_r, Ra, c, om, p, theta_m, scen_b, xg, wg)
+        if rem >= t_exit:
+            return pi, t_exit
+    return x, rem
+
+
+@numba.njit(cache=True)
+def _advance_arc(X, Z, dt, r0, theta_m, Ra, om, p, scen_b, xg, wg):
+    """Move centres by dt through the bed (rigid rotation at om = |Omega|) and the arc's layer.
+
+    Bed: exact rotation on the circle |x| = rho up to the entry point phi = +phi_rho (exact time).
+    Layer: the bead keeps its streamline (its bed radius rho, from the conserved streamfunction),
+    so zeta(phi) is exact; its progress chi (phi = phi_rho cos chi) in time comes from the
+    Gauss-Legendre time integral inverted by Newton (:func:`_arc_layer_step`), to round-off. At
+    chi = pi it returns to the bed at radius rho. X, Z (N,) float64 modified in place.
+    """
+    c = Ra - r0
+    Cx = -c * math.sin(theta_m)
+    Cz = c * math.cos(theta_m)
+    psi_m = theta_m - 0.5 * math.pi
+    two_pi = 2.0 * math.pi
+    for i in range(X.shape[0]):
+        x = X[i]
+        z = Z[i]
+        rem = dt
+        layer = math.hypot(x - Cx, z - Cz) < Ra
+        for _ in range(16):
+            if rem <= 0.0:
+                break
+            if layer:
+                dx = x - Cx
+                dz = z - Cz
+                zeta = max(Ra - math.hypot(dx, dz), 0.0)
+                phi = (math.atan2(dz, dx) - psi_m + math.pi) % two_pi - math.pi
+                pe = p * math.sqrt(math.sin(theta_m + phi)) if scen_b else p
+                # cos(phi_rho) = cos(phi) - K, K = p_eff zeta^2 / (|Omega| Ra c); stable for small angles
+                K = pe * zeta * zeta / (om * Ra * c)
+                phi_r = 2.0 * math.asin(min(math.sqrt(math.sin(0.5 * phi) ** 2 + 0.5 * K), 1.0))
+                if phi_r < 1e-9:  # on the interface at M, where the exchange vanishes
+                    layer = False
+                    continue
+                chi = math.atan2(math.sqrt(max((phi_r - phi) * (phi_r + phi), 0.0)), phi)
+                chi, used = _arc_layer_step(chi, rem, phi_r, Ra, c, om, p, theta_m, scen_b, xg, wg)
+                rem -= used
+                phi = phi_r * math.cos(chi)
+                if chi >= math.pi:
+                    phi = -phi_r
+                    zeta = 0.0
+                    layer = False
+                    rem = max(rem, 0.0)
+                else:
+                    rem = 0.0
+                    pe = p * math.sqrt(math.sin(theta_m + phi)) if scen_b else p
+                    ch = math.cos(0.5 * chi)
+                    sh = math.sin(0.5 * chi)
+                    G = 2.0 * math.sin(phi_r * ch * ch) * math.sin(phi_r * sh * sh)
+                    zeta = math.sqrt(om * Ra * c * G / pe)
+                x = Cx + (Ra - zeta) * math.cos(psi_m + phi)
+                z = Cz + (Ra - zeta) * math.sin(psi_m + phi)
+            else:
+                r = math.hypot(x, z)
+                ang = math.atan2(z, x)
+                # 1 - cos(phi_in) = (r^2 - r0^2) / (2 Ra c)
+                if r * r <= r0 * r0:  # the circle never meets the interface
+                    ang += om * rem
+                    x, z, rem = r * math.cos(ang), r * math.sin(ang), 0.0
+                    continue
+                phi_in = 2.0 * math.asin(min(math.sqrt((r * r - r0 * r0) / (4.0 * Ra * c)), 1.0))
+                xe = Cx + Ra * math.cos(psi_m + phi_in)
+                ze = Cz + Ra * math.sin(psi_m + phi_in)
+                t_in = ((math.atan2(ze, xe) - ang) % two_pi) / om
+                if rem < t_in:
+                    ang += om * rem
+                    x = r * math.cos(ang)
+                    z = r * math.sin(ang)
+                    rem = 0.0
+                else:
+                    x, z = xe, ze  # the layer branch starts it at chi = 0 of this streamline
+                    rem -= t_in
+                    layer = True
+        X[i] = x
+        Z[i] = z
+
+
+def _arc_truth_profiles(geom: DrumArc, X_mm: np.ndarray, bead_diameter_mm: float) -> dict:
+    """Interface truth of an arc on a grid of X (canonical frame); see :func:`drum_truth_profiles`.
+
+    H is the arc's lower branch ``C_z - sqrt(Ra^2 - (X - C_x)^2)`` between Q and P (the centres'
+    wall points), phi from the polar angle about C, theta = th_m + phi, ``x = Ra (phi_max - phi)``
+    the arc length from P, R along the radial (the normal) and ``q = (|Omega|/2)(L_c^2 - X^2 - H^2)``.
+    """
+    X = np.asarray(X_mm, dtype=np.float64)
+    Ra, (Cx, Cz) = geom.arc_radius_mm, geom.centre_mm
+    th_m = math.radians(geom.theta_deg)
+    psi_m = th_m - 0.5 * math.pi
+    with np.errstate(invalid="ignore"):
+        psi = -np.arccos(np.clip((X - Cx) / Ra, -1.0, 1.0))
+        phi = psi - psi_m
+        on_arc = np.abs(phi) <= geom.phi_max
+        H = np.where(on_arc, Cz + Ra * np.sin(psi), np.nan)
+        phi = np.where(on_arc, phi, np.nan)
+        s = Ra * phi
+        R = geom.R_mm(s)
+        q = np.where(on_arc, 0.5 * geom.omega_per_s * (geom.Lc_mm ** 2 - X ** 2 - H ** 2), np.nan)
+    out = dict(X_mm=X, H_mm=H, R_mm=R, s_mm=s, x_mm=geom.l_mm - s, theta_deg=np.degrees(th_m + phi),
+               q_mm2_per_s=q, p_eff_per_s=np.where(on_arc, geom.p_eff_per_s(np.nan_to_num(phi)), np.nan))
+    ss = np.linspace(-geom.l_mm, geom.l_mm, 40001)
+    for name, offset in (("S_mm", 0.0), ("S_top_mm", bead_diameter_mm / 2)):
+        Xs, Zs = geom.to_xz(ss, geom.R_mm(ss) + offset)
+        fold = np.flatnonzero(np.diff(Xs) <= 0)
+        lo = fold.max() + 1 if fold.size else 0  # the branch where X grows with s
+        valid = (X >= Xs[0]) & (X >= Xs[lo]) & (X <= Xs[-1])
+        out[name] = np.where(valid, np.interp(X, Xs[lo:], Zs[lo:]), np.nan)
+    return out
+
+
+def _drum_initial_packing(rng: np.random.Generator, geom: DrumChord | DrumArc, d: float, gap: float,
+                          phi: float, d_min: float) -> np.ndarray:
     """Random centres filling bed + layer uniformly at volume fraction phi, relaxed to d_min.
 
-    The domain is the disc of radius L_c below the chord plus the semi-ellipse of the layer;
-    after every sweep centres are projected back into it. Returns (N, 3): X, depth, Z (mm).
+    The domain is the disc of radius L_c below the interface plus the layer; after every sweep
+    centres are projected back into it. Returns (N, 3): X, depth, Z (mm).
     """
     Lc, l = geom.Lc_mm, geom.l_mm
-    seg = Lc ** 2 * math.acos(geom.r0_mm / Lc) - geom.r0_mm * l
-    ell = 0.5 * math.pi * l * float(geom.R_mm(0.0))
-    n = int(round(phi * (seg + ell) * gap / (BEAD_VOLUME * d ** 3)))
+    n = int(round(phi * geom.domain_area_mm2() * gap / (BEAD_VOLUME * d ** 3)))
     pts = np.empty((0, 2))
     while len(pts) < n:
         cand = rng.uniform(-Lc, Lc, (2 * n, 2))
@@ -1025,7 +1401,7 @@ def _drum_initial_packing(rng: np.random.Generator, geom: DrumChord, d: float, g
         out = r > Lc
         p[out, 0] *= Lc / r[out]
         p[out, 2] *= Lc / r[out]
-        s, zeta = geom.to_chord(p[:, 0], p[:, 2])
+        s, zeta = geom.to_layer(p[:, 0], p[:, 2])
         R = np.nan_to_num(geom.R_mm(np.clip(s, -l, l)))
         above = zeta > R
         X, Z = geom.to_xz(s[above], R[above])
@@ -1038,25 +1414,30 @@ def _drum_initial_packing(rng: np.random.Generator, geom: DrumChord, d: float, g
     return pos
 
 
-def _in_drum_domain(geom: DrumChord, X: np.ndarray, Z: np.ndarray) -> np.ndarray:
-    """Inside the circulating domain: below the chord within L_c, or inside the layer."""
-    s, zeta = geom.to_chord(X, Z)
+def _in_drum_domain(geom: DrumChord | DrumArc, X: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """Inside the circulating domain: below the interface within L_c, or inside the layer."""
+    s, zeta = geom.to_layer(X, Z)
     in_disc = np.hypot(X, Z) <= geom.Lc_mm
     with np.errstate(invalid="ignore"):
         in_layer = (zeta > 0) & (zeta < np.nan_to_num(geom.R_mm(s), nan=-1.0))
     return (in_disc & (zeta <= 0)) | in_layer
 
 
-def drum_truth_profiles(geom: DrumChord, X_mm: np.ndarray, bead_diameter_mm: float) -> dict:
+def drum_truth_profiles(geom: DrumChord | DrumArc, X_mm: np.ndarray, bead_diameter_mm: float) -> dict:
     """Interface truth on a grid of X (canonical frame), NaN where not defined.
+
+    For a :class:`DrumArc` see :func:`_arc_truth_profiles` (same keys); for the chord:
 
     - ``H_mm``: the chord's height at X (within the chord's X range, centres' half length l);
     - ``S_mm``: the free surface above X: the curve chord + R(s) n, where single-valued in X
       (masked where it folds back near the lower wall);
     - ``S_top_mm``: the same offset by d/2 along the normal (the top of the beads' bodies);
     - ``R_mm``, ``s_mm``, ``x_mm = l - s`` (curvilinear, 0 at the top point P), ``theta_deg``,
-      ``q_mm2_per_s = (|Omega|/2)(l^2 - s^2) = p_eff R^2`` at the interface point above X.
+      ``q_mm2_per_s = (|Omega|/2)(l^2 - s^2) = p_eff R^2`` at the interface point above X, and
+      ``p_eff_per_s`` there.
     """
+    if isinstance(geom, DrumArc):
+        return _arc_truth_profiles(geom, X_mm, bead_diameter_mm)
     X = np.asarray(X_mm, dtype=np.float64)
     th = math.radians(geom.theta_deg)
     l = geom.l_mm
@@ -1068,7 +1449,8 @@ def drum_truth_profiles(geom: DrumChord, X_mm: np.ndarray, bead_diameter_mm: flo
     R = geom.R_mm(s)
     out = dict(X_mm=X, H_mm=H, R_mm=R, s_mm=s, x_mm=l - s,
                theta_deg=np.where(on_chord, geom.theta_deg, np.nan),
-               q_mm2_per_s=0.5 * geom.omega_per_s * (l ** 2 - s ** 2))
+               q_mm2_per_s=0.5 * geom.omega_per_s * (l ** 2 - s ** 2),
+               p_eff_per_s=np.where(on_chord, geom.p_eff_per_s, np.nan))
     for name, offset in (("S_mm", 0.0), ("S_top_mm", bead_diameter_mm / 2)):
         ss = np.linspace(-l, l, 40001)
         Xs, Zs = geom.to_xz(ss, geom.R_mm(ss) + offset)
@@ -1099,7 +1481,7 @@ class DrumView:
         return -self.X0_mm / self.pixel_size_mm, self.Z0_mm / self.pixel_size_mm
 
 
-def _drum_view(geom: DrumChord, half: str, sign: int, px: float, width_px: int, height_px: int,
+def _drum_view(geom: DrumChord | DrumArc, half: str, sign: int, px: float, width_px: int, height_px: int,
                d: float) -> DrumView:
     """Frame one half of the drum: the rim just inside the outer edge, the layer centred vertically."""
     L = geom.L_mm
@@ -1123,6 +1505,7 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
                             gap_mm: float = 7.0, bead_diameter_mm: float = 3.0, fps: float = 250.0,
                             pixel_size_mm: float = 0.468, width_px: int = 480, height_px: int = 400,
                             phi: float = 0.55, noise: float = 2.0, shutter_s: float = 1e-3,
+                            interface: str = "chord", arc_radius_mm: float = 600.0,
                             look: BeadLook = BeadLook(), camera: CameraModel = CameraModel(),
                             force: bool = False) -> Path:
     """Render a half-drum movie independently of drumflow's own renderer.
@@ -1140,6 +1523,14 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
     confined packing at volume fraction ``phi`` everywhere (layer included); layer beads shear past
     each other without overlap removal (the drum stage does not track beads). Inside the drum the
     back plate is dimly lit, the rim (L to L + 1.5 mm) brighter, outside dark.
+
+    ``interface="arc"`` makes the interface a circular arc of radius ``arc_radius_mm`` through two
+    wall points, sagging down, with slope ``theta_deg`` at its middle M (where its normal passes
+    through the axis) and ``theta = theta_deg + s / arc_radius_mm`` along it (s the arc length from
+    M, uphill positive): steeper towards P, gentler towards Q. The layer follows eq. 6 with
+    ``q = p_eff(theta(s)) R^2`` and ``v = 2 p_eff zeta`` in polar coordinates about the arc's centre,
+    the cross-stream velocity from continuity (a streamfunction, the free surface one of its
+    streamlines): see :class:`DrumArc` and :func:`_advance_arc`. Then scenarios a and b differ.
 
     The view is ``width_px x height_px`` at ``pixel_size_mm``: for ``half="left"`` the image's left
     edge lies 1 mm outside the rim (right half: mirrored), vertically centred on the layer.
@@ -1161,9 +1552,16 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
         if not ok:
             raise InputError(f"render_independent_drum: {name} = {locals()[name]!r} is out of range")
     out_dir = Path(out_dir)
-    geom = drum_chord_geometry(diameter_mm=diameter_mm, bead_diameter_mm=bead_diameter_mm,
-                               omega_rpm=omega_rpm, p_per_s=p_per_s, scenario=scenario,
-                               theta_deg=theta_deg, r0_mm=r0_mm)
+    if interface not in ("chord", "arc"):
+        raise InputError(f"render_independent_drum: interface = {interface!r} must be 'chord' or 'arc'")
+    if interface == "arc":
+        geom = drum_arc_geometry(diameter_mm=diameter_mm, bead_diameter_mm=bead_diameter_mm,
+                                 omega_rpm=omega_rpm, p_per_s=p_per_s, scenario=scenario,
+                                 theta_deg=theta_deg, arc_radius_mm=arc_radius_mm, r0_mm=r0_mm)
+    else:
+        geom = drum_chord_geometry(diameter_mm=diameter_mm, bead_diameter_mm=bead_diameter_mm,
+                                   omega_rpm=omega_rpm, p_per_s=p_per_s, scenario=scenario,
+                                   theta_deg=theta_deg, r0_mm=r0_mm)
     frames_dir = _prepare_out_dir(out_dir, force)
     rng = np.random.default_rng(seed)
     d, px = bead_diameter_mm, pixel_size_mm
@@ -1182,14 +1580,13 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
     illum, glare = _illumination((height_px, width_px), camera)
     n_sub = 3
     dt = 1.0 / fps
-    theta = math.radians(theta_deg)
     # (X, Z) is the state when frame k's exposure opens, at t = k / fps
     for k in range(n_frames):
         exposures = []
         Xs, Zs, t_prev = X.copy(), Z.copy(), 0.0
         for j in range(n_sub):
             t = (j + 0.5) / n_sub * shutter_s
-            _advance_drum(Xs, Zs, t - t_prev, geom.r0_mm, theta, 2 * geom.p_eff_per_s, geom.omega_per_s)
+            _advance_in_place(geom, Xs, Zs, t - t_prev)
             t_prev = t
             col = (sign * Xs - view.X0_mm) / px
             row = (view.Z0_mm - Zs) / px
@@ -1198,7 +1595,7 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
             exposures.append((col, row, back_first[near[back_first]], hl_px, amp, body))
         scene = _render_scene((height_px, width_px), background, exposures, look, camera, disc_px, edge_px)
         cv2.imwrite(str(frames_dir / f"frame_{k:05d}.png"), _expose(scene, illum, glare, noise, camera, rng))
-        _advance_drum(X, Z, dt, geom.r0_mm, theta, 2 * geom.p_eff_per_s, geom.omega_per_s)
+        _advance_in_place(geom, X, Z, dt)
 
     X_grid = 0.5 * np.arange(math.ceil(view.X0_mm / 0.5 - 1e-9),
                              math.floor((view.X0_mm + (width_px - 1) * px) / 0.5 + 1e-9) + 1)
@@ -1208,13 +1605,14 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
         prof["theta_deg"] = -prof["theta_deg"]
     centre = view.centre_px
     units = dict(X_mm="mm", H_mm="mm", S_mm="mm", S_top_mm="mm", R_mm="mm", theta_deg="deg", s_mm="mm",
-                 x_mm="mm", q_mm2_per_s="mm^2/s")
+                 x_mm="mm", q_mm2_per_s="mm^2/s", p_eff_per_s="1/s")
     with atomic_h5(out_dir / "truth.h5", force=True) as f:
         for name, data in prof.items():
             write(f, f"truth/{name}", data, units[name])
+        f.attrs.update(_interface_attrs(geom, sign, px, view))
         f.attrs.update(dict(
             generator="synthetic.independent.render_independent_drum", seed=seed, n_frames=n_frames,
-            omega_rpm=omega_rpm, p_per_s=p_per_s, p_eff_per_s=geom.p_eff_per_s, scenario=scenario, half=half,
+            omega_rpm=omega_rpm, p_per_s=p_per_s, scenario=scenario, half=half,
             r0_mm=geom.r0_mm, theta_deg=sign * theta_deg, diameter_mm=diameter_mm, gap_mm=gap_mm,
             bead_diameter_mm=d, fps=fps, pixel_size_mm=px, width_px=width_px, height_px=height_px, phi=phi,
             noise=noise, shutter_s=shutter_s, l_mm=geom.l_mm, L_centres_mm=geom.Lc_mm,
@@ -1223,6 +1621,26 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
     _write_scene(out_dir, "drum", fps, px, d, {"diameter_mm": diameter_mm, "gap_mm": gap_mm,
                                                "omega_rpm": omega_rpm, "centre_px": list(centre)})
     return out_dir
+
+
+def _interface_attrs(geom: DrumChord | DrumArc, sign: int, px: float, view: DrumView) -> dict:
+    """Truth attrs that describe the interface (image frame: X mirrored when omega < 0).
+
+    ``interface`` ("chord" or "arc"); ``p_eff_per_s`` (the chord's constant p_eff, or the arc's at
+    its middle M; the arc's p_eff along the layer is the dataset /truth/p_eff_per_s); for an arc
+    also ``arc_radius_mm``, ``arc_centre_mm`` = [X, Z] and ``arc_centre_px`` = [COL, ROW] of its
+    centre, ``arc_phi_max_deg`` (half its opening between Q and P), ``theta_P_deg`` and
+    ``theta_Q_deg`` (the slopes at its ends, signed like theta_deg).
+    """
+    if not isinstance(geom, DrumArc):
+        return dict(interface="chord", p_eff_per_s=geom.p_eff_per_s)
+    Cx, Cz = geom.centre_mm
+    half = math.degrees(geom.phi_max)
+    return dict(interface="arc", p_eff_per_s=float(geom.p_eff_per_s(0.0)), arc_radius_mm=geom.arc_radius_mm,
+                arc_centre_mm=np.array([sign * Cx, Cz]),
+                arc_centre_px=np.array([(sign * Cx - view.X0_mm) / px, (view.Z0_mm - Cz) / px]),
+                arc_phi_max_deg=half, theta_P_deg=sign * (geom.theta_deg + half),
+                theta_Q_deg=sign * (geom.theta_deg - half))
 
 
 def _drum_background(view: DrumView, L: float, ss: int) -> np.ndarray:
@@ -1311,8 +1729,11 @@ def score_drum_run(run_h5: Path, truth_h5: Path) -> dict:
     Uses the run's ``/interfaces/`` (X_mm, H_mm, S_mm), ``/interfaces/curvilinear/`` (X_mm, R_mm)
     and ``/closures`` attrs (issue 3). H and S are scored over the central 80 % (in X) of the part
     of the layer where both the run and the truth define them; R likewise at the run's points.
-    Returns RMS errors (mm), mean offsets (run - truth), ``p_a_rel_error`` against the truth's
-    effective p (scenario a) and the run's ``best``.
+    Returns RMS errors (mm), mean offsets (run - truth), ``p_a_rel_error`` and ``p_b_rel_error``
+    against the p each closure should find (chord: p_eff and p_eff / sqrt(sin theta), both exact;
+    arc: only the rendered scenario's, p, the other NaN), ``p_rel_error`` (the rendered
+    scenario's), the run's ``best``, ``best_expected`` ("undecided" for a chord, whose constant
+    slope cannot tell a from b; the scenario for an arc) and ``best_ok``.
     """
     with h5py.File(run_h5, "r") as run, h5py.File(truth_h5, "r") as tru:
         ri = {k: run["interfaces"][k][:] for k in ("X_mm", "H_mm", "S_mm")}
@@ -1340,10 +1761,24 @@ def score_drum_run(run_h5: Path, truth_h5: Path) -> dict:
         out[f"{name}_rms_mm"] = float(np.sqrt(np.mean(err ** 2))) if err.size else float("nan")
         out[f"{name}_offset_mm"] = float(np.mean(err)) if err.size else float("nan")
         out[f"{name}_points"] = int(sel.sum())
-    if "p_a_per_s" in clo:
-        out["p_a_per_s"] = float(clo["p_a_per_s"])
-        out["p_a_rel_error"] = float(clo["p_a_per_s"]) / float(t["p_eff_per_s"]) - 1
-        out["best"] = str(clo.get("best", ""))
+    scenario = str(t["scenario"])
+    if str(t.get("interface", "chord")) == "arc":
+        p_true = {k: float(t["p_per_s"]) if k == scenario else float("nan") for k in "ab"}
+        expected = scenario
+    else:
+        p_eff = float(t["p_eff_per_s"])
+        p_true = {"a": p_eff, "b": p_eff / math.sqrt(math.sin(math.radians(abs(float(t["theta_deg"])))))}
+        expected = "undecided"
+    for k in "ab":
+        if f"p_{k}_per_s" in clo:
+            out[f"p_{k}_per_s"] = float(clo[f"p_{k}_per_s"])
+            out[f"p_{k}_rel_error"] = float(clo[f"p_{k}_per_s"]) / p_true[k] - 1
+    if f"p_{scenario}_rel_error" in out:
+        out["p_rel_error"] = out[f"p_{scenario}_rel_error"]
+    if "best" in clo:
+        out["best"] = str(clo["best"])
+        out["best_expected"] = expected
+        out["best_ok"] = out["best"] == expected
     return out
 
 

@@ -187,3 +187,94 @@ def test_second_lag_measures_the_lag_bias_without_changing_lag_k(right3):
     assert np.allclose(zero.H_mm, 2 * prof.H_mm - prof.H_lag2_mm, equal_nan=True)
     assert np.array_equal(zero.S_mm, prof.S_mm, equal_nan=True)
     assert lag_bias_rms_mm(prof) > 0.5 and math.isnan(lag_bias_rms_mm(alone)) and extrapolate_lag(alone) is None
+
+
+def gaussian_spots(shape: tuple[int, int], centres: np.ndarray, sigma_px: float = 1.2) -> np.ndarray:
+    """Grey image (float) of Gaussian highlights of 150 grey levels on a background of 20 at ``centres`` (n, 2) (col, row)."""
+    rr, cc = np.mgrid[0:shape[0], 0:shape[1]].astype(float)
+    img = np.full(shape, 20.0)
+    for x, y in centres:
+        img += 150.0 * np.exp(-((cc - x) ** 2 + (rr - y) ** 2) / (2 * sigma_px ** 2))
+    return img
+
+
+@pytest.mark.parametrize("angle_deg", [0.58, -1.15, 1.73])
+def test_turn_moves_highlights_to_their_rotated_places(angle_deg):
+    """Turning a frame of highlights gives the frame of the highlights turned (the renderer's truth), to
+    the interpolation error of a bicubic of a 1.2 px highlight, and matches cv2's bicubic warp."""
+    rng = np.random.default_rng(3)
+    shape, centre = (150, 230), (118.3, -40.6)  # the axis above the frame, as in a half-drum view
+    pts = np.column_stack([rng.uniform(10, 220, 60), rng.uniform(10, 140, 60)])
+    M = cv2.getRotationMatrix2D(centre, angle_deg, 1.0)
+    moved = pts @ M[:, :2].T + M[:, 2]
+    src = np.clip(np.rint(gaussian_spots(shape, pts)), 0, 255).astype(np.uint8)
+    truth = gaussian_spots(shape, moved)
+    from pipeline.interfaces import turn
+    out = turn(src, M, (shape[1], shape[0]))
+    inner = np.s_[8:-8, 8:-8]  # highlights turned in from outside the frame are not in src
+    err = out[inner].astype(float) - truth[inner]
+    assert out.dtype == np.uint8 and out.shape == shape
+    assert np.sqrt(np.mean(err ** 2)) < 1.0 and np.abs(err).max() < 8.0
+    ref = cv2.warpAffine(src, M, (shape[1], shape[0]), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    d = out.astype(int) - ref
+    assert np.abs(d).max() <= 2 and np.sqrt(np.mean(d ** 2)) < 0.5  # cv2 included, border replicated
+    # an output box of the crop (shift_warp) is the same part of the whole turned frame
+    from pipeline.interfaces import shift_warp
+    box = turn(src, shift_warp(M, 37, 51), (90, 40))
+    assert np.abs(box.astype(int) - out[51:91, 37:127]).max() <= 1
+
+
+def test_one_pass_flags_equal_the_two_comparisons():
+    """changed_either_u8 gives exactly changed(prev_w, cur) | changed(cur_b, prev) with a table threshold."""
+    from pipeline.interfaces import changed_either_u8
+    rng = np.random.default_rng(5)
+    cur, prev = (rng.integers(0, 256, (60, 80), dtype=np.uint8) for _ in range(2))
+    prev_w, cur_b = (rng.integers(0, 256, (37, 53), dtype=np.uint8) for _ in range(2))
+    table = np.clip(5 + np.arange(256) // 4, 0, 255).astype(np.uint8)
+    c, p = cur[3:40, 7:60], prev[3:40, 7:60]  # the box at column 7, row 3
+    want = changed(prev_w, c, table, None) | changed(cur_b, p, table, None)
+    assert 0.05 < want.mean() < 0.95
+    np.testing.assert_array_equal(changed_either_u8(prev_w, cur_b, cur, prev, 7, 3, table), want)
+
+
+def test_axis_found_from_a_thin_bright_rim_ring(tmp_path):
+    """The independent renderer draws the wall as a thin bright ring (two edges): the axis is found
+    from its inner edge, within 0.5 px of the truth."""
+    from synthetic.independent import render_independent_drum
+    out = tmp_path / "ind"
+    render_independent_drum(out, n_frames=12, seed=3, half="right", omega_rpm=6.0)
+    scene = load_scene(out / "scene.toml")
+    px = scene.scene.pixel_size_mm
+    mean, spread = frame_stats(open_frames(out / "frames"), 12)
+    fit = find_axis(mean, spread, scene.drum.diameter_mm / 2 / px, scene.beads.diameter_mm / px, "test")
+    true = scene.drum.centre_px
+    assert math.hypot(fit.centre_px[0] - true[0], fit.centre_px[1] - true[1]) < 0.5
+    assert fit.rms_px < 0.5 and fit.arc_deg > 15
+
+
+def test_compiled_comparison_flags_what_the_cv2_comparison_flags(right3):
+    """One comparison (frames 10 - k and 10) over band pieces: the compiled path (compare_pieces) gives
+    exactly compare_turned's flags piece by piece, and the flags of cv2's bicubic warps on all but a
+    few pixels (those within a grey level of the threshold)."""
+    from pipeline.interfaces import auto_lag, compare_pieces, compare_turned, noise_threshold, shift_warp
+    src, geom, _ = view_of(right3)
+    k = auto_lag(geom)
+    prev, cur = src.get_frame(10 - k), src.get_frame(10)
+    W = [rotation_warp(geom, k, (0, 0)), rotation_warp(geom, -k, (0, 0))]
+    size = (cur.shape[1], cur.shape[0])
+    table = noise_threshold(cv2.warpAffine(prev, W[0], size, flags=cv2.INTER_CUBIC,
+                                           borderMode=cv2.BORDER_REPLICATE), cur, np.ones(cur.shape, bool))
+    rects = [(y0, min(y0 + 32, cur.shape[0]), 40 + y0 // 4, 300 + y0 // 8) for y0 in range(0, cur.shape[0], 32)]
+    pieces = [(y0, y1, x0, x1, [shift_warp(M, x0, y0) for M in W]) for y0, y1, x0, x1 in rects]
+    fast = np.zeros(cur.shape, np.uint8)
+    compare_pieces(prev, cur, pieces, table, None, fast)
+    each = np.zeros(cur.shape, np.uint8)
+    ref = np.zeros(cur.shape, np.uint8)
+    for y0, y1, x0, x1, Ms in pieces:
+        each[y0:y1, x0:x1] |= compare_turned(prev, cur, Ms, (x0, y0, x1, y1), table, None)
+        pw, cb = (cv2.warpAffine(img, M, (x1 - x0, y1 - y0), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+                  for img, M in zip((prev, cur), Ms))
+        ref[y0:y1, x0:x1] |= changed(pw, cur[y0:y1, x0:x1], table, None) | changed(cb, prev[y0:y1, x0:x1], table, None)
+    np.testing.assert_array_equal(fast, each)
+    assert ref.sum() > 500  # the layer's beads are flagged
+    assert np.mean(fast != ref) < 0.002 and np.sum(fast != ref) < 0.02 * ref.sum()

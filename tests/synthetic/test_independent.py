@@ -483,6 +483,226 @@ def test_bad_drum_arguments_are_input_errors(tmp_path):
         ind.render_independent_drum(tmp_path / "x", half="top")
 
 
+# ---------------------------------------------------------------------------- drum: curved interface
+
+
+def arc_geometry(**kw) -> ind.DrumArc:
+    base = dict(diameter_mm=450.0, bead_diameter_mm=3.0, omega_rpm=6.0, p_per_s=13.0, scenario="b",
+                theta_deg=35.0, arc_radius_mm=600.0, r0_mm=None)
+    return ind.drum_arc_geometry(**{**base, **kw})
+
+
+def arc_streamline_zeta(g: ind.DrumArc, phi: np.ndarray, phi_rho: float) -> np.ndarray:
+    """Height above the arc on the layer streamline fed by the bed circle that meets it at +-phi_rho."""
+    q = g.omega_per_s * g.arc_radius_mm * g.c_mm * (np.cos(phi) - math.cos(phi_rho))
+    return np.sqrt(np.maximum(q, 0.0) / g.p_eff_per_s(phi))
+
+
+def arc_layer_time(g: ind.DrumArc, phi_rho: float) -> float:
+    """Time down a layer streamline, int (Ra - zeta) / (2 p_eff zeta) dphi, by QUADPACK's
+    algebraic-weight rule (the 1/sqrt ends as the weight): independent of the renderer's quadrature."""
+    from scipy.integrate import quad
+
+    def smooth(phi: float) -> float:  # the integrand times sqrt(phi_rho^2 - phi^2), finite at the ends
+        zeta = float(arc_streamline_zeta(g, np.array(phi), phi_rho))
+        pe = float(g.p_eff_per_s(np.array(phi)))
+        u, v = 0.5 * (phi_rho + phi), 0.5 * (phi_rho - phi)
+        # (cos phi - cos phi_rho) / (phi_rho^2 - phi^2) = sinc(u) sinc(v) / 2
+        ratio = 0.5 * np.sinc(u / math.pi) * np.sinc(v / math.pi)
+        w_over_zeta = math.sqrt(pe / (g.omega_per_s * g.arc_radius_mm * g.c_mm * ratio))
+        return (g.arc_radius_mm - zeta) / (2 * pe) * w_over_zeta
+
+    val, _ = quad(smooth, -phi_rho, phi_rho, weight="alg", wvar=(-0.5, -0.5), epsabs=0, epsrel=1e-12, limit=200)
+    return val
+
+
+def test_arc_beads_move_with_the_bed_and_the_layer():
+    g = arc_geometry()
+    om = 6 * 2 * math.pi / 60
+    Ra, (Cx, Cz) = g.arc_radius_mm, g.centre_mm
+    psi_m = math.radians(35.0) - math.pi / 2
+    # bed: a rigid counter-clockwise rotation at |Omega|
+    X, Z = np.array([50.0, -100.0, 0.0]), np.array([-150.0, -120.0, -200.0])
+    X1, Z1 = ind.advance_drum_beads(g, X, Z, 0.01)
+    np.testing.assert_allclose(np.hypot(X1, Z1), np.hypot(X, Z), rtol=1e-12)
+    np.testing.assert_allclose(np.arctan2(Z1, X1) - np.arctan2(Z, X), om * 0.01, rtol=1e-9)
+    # layer: u_psi = -2 p_eff zeta (downhill), u_r from continuity, p_eff varying (scenario b)
+    s = np.array([0.0, 120.0, -120.0, -180.0])
+    zeta = 0.5 * g.R_mm(s)
+    X, Z = g.to_xz(s, zeta)
+    h = 1e-6
+    X1, Z1 = ind.advance_drum_beads(g, X, Z, h)
+    psi = psi_m + s / Ra
+    r = Ra - zeta
+    er, ep = np.array([np.cos(psi), np.sin(psi)]), np.array([-np.sin(psi), np.cos(psi)])
+    vel = np.array([X1 - X, Z1 - Z]) / h
+    theta = math.radians(35.0) + s / Ra
+    dp_dpsi = 13.0 * np.cos(theta) / (2 * np.sqrt(np.sin(theta)))
+    u_psi = -2 * g.p_eff_per_s(s / Ra) * zeta
+    u_r = (om * Ra * (Cx * np.sin(psi) - Cz * np.cos(psi)) - dp_dpsi * zeta ** 2) / r
+    np.testing.assert_allclose((vel * ep).sum(axis=0), u_psi, rtol=1e-5)
+    np.testing.assert_allclose((vel * er).sum(axis=0), u_r, atol=1e-2)
+    # a closed circulation: bed circle rho, entered at +phi_rho, left at -phi_rho
+    rho = 150.0
+    phi_rho = 2 * math.asin(math.sqrt((rho ** 2 - g.r0_mm ** 2) / (4 * Ra * g.c_mm)))
+    Xi, Zi = g.to_xz(np.array([Ra * phi_rho]), np.array([0.0]))
+    Xo, Zo = g.to_xz(np.array([-Ra * phi_rho]), np.array([0.0]))
+    assert math.hypot(Xi[0], Zi[0]) == pytest.approx(rho, rel=1e-12)
+    t_layer = arc_layer_time(g, phi_rho)
+    Xe, Ze = ind.advance_drum_beads(g, Xi, Zi, t_layer)
+    np.testing.assert_allclose([Xe[0], Ze[0]], [Xo[0], Zo[0]], atol=1e-8)
+    arc = (math.atan2(Zi[0], Xi[0]) - math.atan2(Zo[0], Xo[0])) % (2 * math.pi)
+    period = arc / om + t_layer
+    X2, Z2 = ind.advance_drum_beads(g, Xi, Zi, period)
+    np.testing.assert_allclose([X2[0], Z2[0]], [Xi[0], Zi[0]], atol=1e-8)
+    Xs, Zs = Xi, Zi
+    for _ in range(500):
+        Xs, Zs = ind.advance_drum_beads(g, Xs, Zs, period / 500)
+    np.testing.assert_allclose([Xs[0], Zs[0]], [Xi[0], Zi[0]], atol=1e-8)
+    # the free surface is a streamline: a bead on it stays on it
+    Xf, Zf = g.to_xz(np.array([100.0]), g.R_mm(np.array([100.0])))
+    for dt in (0.1, 0.3):  # the surface bead reaches the lower end after ~0.5 s
+        sf, zf = g.to_layer(*ind.advance_drum_beads(g, Xf, Zf, dt))
+        assert zf[0] == pytest.approx(float(g.R_mm(sf)[0]), abs=1e-9)
+
+
+@pytest.mark.parametrize("scenario", ["a", "b"])
+def test_arc_motion_preserves_area_and_beads(scenario):
+    g = arc_geometry(scenario=scenario)
+    # the flow map's Jacobian determinant is 1 (divergence-free), through bed, layer and exchanges
+    s0 = np.array([50.0, -100.0, 180.0, 0.0])
+    zeta0 = np.array([0.5, 0.9, 0.3, -0.4]) * np.nan_to_num(g.R_mm(s0))
+    zeta0[3] = -60.0  # deep in the bed
+    X0, Z0 = g.to_xz(s0, zeta0)
+    e = 1e-4
+    for dt in (0.3, 2.0):
+        Xp, Zp = ind.advance_drum_beads(g, np.r_[X0 + e, X0 - e, X0, X0], np.r_[Z0, Z0, Z0 + e, Z0 - e], dt)
+        n = len(X0)
+        dXdx, dZdx = (Xp[:n] - Xp[n:2 * n]) / (2 * e), (Zp[:n] - Zp[n:2 * n]) / (2 * e)
+        dXdz, dZdz = (Xp[2 * n:3 * n] - Xp[3 * n:]) / (2 * e), (Zp[2 * n:3 * n] - Zp[3 * n:]) / (2 * e)
+        np.testing.assert_allclose(dXdx * dZdz - dXdz * dZdx, 1.0, atol=1e-6)
+    # no bead is created or lost: a uniform cloud stays in the domain, and as many in the layer
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-225, 225, (40000, 2))
+    pts = pts[ind._in_drum_domain(g, pts[:, 0], pts[:, 1])]
+    X1, Z1 = ind.advance_drum_beads(g, pts[:, 0], pts[:, 1], 1.3)
+    assert ind._in_drum_domain(g, X1, Z1).all()
+    frac = g.layer_area_mm2() / g.domain_area_mm2()
+    sigma = math.sqrt(frac * (1 - frac) / len(pts))
+    for X, Z in ((pts[:, 0], pts[:, 1]), (X1, Z1)):
+        assert (g.to_layer(X, Z)[1] > 0).mean() == pytest.approx(frac, abs=4 * sigma)
+    # and beads cross between bed and layer both ways
+    before, after = g.to_layer(pts[:, 0], pts[:, 1])[1] > 0, g.to_layer(X1, Z1)[1] > 0
+    assert (before & ~after).sum() > 100 and (~before & after).sum() > 100
+
+
+@pytest.mark.parametrize("scenario", ["a", "b"])
+def test_arc_truth_is_consistent_with_eq6_and_appendix_c(scenario):
+    g = arc_geometry(scenario=scenario)
+    X = np.linspace(-230, 230, 9201)
+    t = ind.drum_truth_profiles(g, X, 3.0)
+    ok = np.isfinite(t["R_mm"])
+    om = 6 * 2 * math.pi / 60
+    Lc = 223.5
+    # eq. 6 integrated: q = (|Omega|/2)(L_c^2 - X^2 - H^2) = p_eff(theta) R^2, q = 0 at both ends
+    np.testing.assert_allclose(t["q_mm2_per_s"][ok], 0.5 * om * (Lc ** 2 - X[ok] ** 2 - t["H_mm"][ok] ** 2), rtol=1e-12)
+    p_eff = 13.0 * (np.sqrt(np.sin(np.radians(t["theta_deg"][ok]))) if scenario == "b" else 1.0)
+    np.testing.assert_allclose(p_eff * t["R_mm"][ok] ** 2, t["q_mm2_per_s"][ok], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(t["p_eff_per_s"][ok], p_eff, rtol=1e-12)
+    ends = np.hypot(X[ok][[0, -1]], t["H_mm"][ok][[0, -1]])
+    assert np.all(ends < Lc + 1e-9) and np.all(ends > Lc - 0.5)
+    # theta = atan(dH/dX), steeper towards P (right), varying by ~44 deg; x = arc length from P
+    dH = np.gradient(t["H_mm"][ok], X[ok])
+    inner = slice(2, -2)
+    np.testing.assert_allclose(np.degrees(np.arctan(dH))[inner], t["theta_deg"][ok][inner], atol=1e-3)
+    assert np.all(np.diff(t["theta_deg"][ok]) > 0)
+    assert 40 < t["theta_deg"][ok].max() - t["theta_deg"][ok].min() < 45
+    arclen = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(X[ok]), np.diff(t["H_mm"][ok])))])
+    np.testing.assert_allclose(t["x_mm"][ok][-1] + arclen[-1] - arclen, t["x_mm"][ok], atol=1e-3)
+    assert 0 <= t["x_mm"][ok][-1] < 0.1
+    # appendix C: from (X, H) along the normal (-sin th, cos th) to the surface S; the distance is R
+    from scipy.optimize import brentq
+
+    okS = np.isfinite(t["S_mm"])
+    sel = np.flatnonzero(ok & (np.abs(t["s_mm"]) < 0.9 * g.l_mm))[::300]
+    assert len(sel) > 8
+    for i in sel:
+        th = math.radians(t["theta_deg"][i])
+
+        def miss(d: float) -> float:
+            return float(np.interp(X[i] - d * math.sin(th), X[okS], t["S_mm"][okS])) - (t["H_mm"][i] + d * math.cos(th))
+        assert brentq(miss, 0.0, 80.0) == pytest.approx(t["R_mm"][i], rel=2e-3)
+
+
+def test_arc_fills_half_the_drum_and_tends_to_the_chord():
+    g = arc_geometry(omega_rpm=3.0, scenario="a")
+    # the disc below the arc, counted on a grid, and the layer: half the drum
+    L, n = 225.0, 2000
+    c = (np.arange(n) + 0.5) / n * 2 * L - L
+    XX, ZZ = np.meshgrid(c, c)
+    inside = np.hypot(XX, ZZ) < L
+    below = inside & (g.to_layer(XX, ZZ)[1] < 0)
+    cell = (2 * L / n) ** 2
+    assert below.sum() * cell == pytest.approx(g.bed_area_mm2(L), rel=2e-4)
+    assert (g.bed_area_mm2(L) + g.layer_area_mm2()) / (math.pi * L ** 2) == pytest.approx(0.5, abs=1e-9)
+    in_layer = inside & (g.to_layer(XX, ZZ)[1] > 0) & ind._in_drum_domain(g, XX, ZZ)
+    assert in_layer.sum() * cell == pytest.approx(g.layer_area_mm2(), rel=3e-3)
+    # a nearly flat arc is the chord
+    chord = geometry(r0_mm=None)
+    flat = arc_geometry(omega_rpm=3.0, scenario="a", arc_radius_mm=1e7)
+    assert flat.r0_mm == pytest.approx(chord.r0_mm, abs=2e-3)
+    assert flat.l_mm == pytest.approx(chord.l_mm, rel=1e-5)
+    s = np.linspace(-200, 200, 9)
+    np.testing.assert_allclose(flat.R_mm(s), chord.R_mm(s), rtol=1e-4)
+
+
+@pytest.fixture(scope="module")
+def arc_movie(tmp_path_factory) -> Path:
+    return ind.render_independent_drum(tmp_path_factory.mktemp("arc") / "movie", seed=5, n_frames=3,
+                                       interface="arc", arc_radius_mm=150.0, scenario="b", **SMALL_DRUM)
+
+
+def test_arc_movie_contract_and_motion(arc_movie):
+    scene = tomllib.loads((arc_movie / "scene.toml").read_text())
+    col_c, row_c = scene["drum"]["centre_px"]
+    with h5py.File(arc_movie / "truth.h5", "r") as f:
+        t = {k: f["truth"][k][:] for k in f["truth"]}
+        units = {k: f["truth"][k].attrs["units"] for k in f["truth"]}
+        attrs = dict(f.attrs)
+    assert attrs["interface"] == "arc" and attrs["arc_radius_mm"] == 150.0 and attrs["scenario"] == "b"
+    assert units["p_eff_per_s"] == "1/s" and units["q_mm2_per_s"] == "mm^2/s"
+    Cx, Cz = attrs["arc_centre_mm"]
+    assert attrs["arc_centre_px"] == pytest.approx([col_c + Cx / 0.468, row_c - Cz / 0.468])
+    assert attrs["theta_P_deg"] - attrs["theta_Q_deg"] == pytest.approx(2 * attrs["arc_phi_max_deg"])
+    ok = np.isfinite(t["H_mm"])
+    np.testing.assert_allclose(np.hypot(t["X_mm"][ok] - Cx, t["H_mm"][ok] - Cz), 150.0, rtol=1e-12)
+    assert np.nanmin(t["theta_deg"]) < 20 and np.nanmax(t["theta_deg"]) > 30  # the left half: Q to near M
+    frames = [cv2.imread(str(arc_movie / f"frames/frame_{k:05d}.png"), cv2.IMREAD_UNCHANGED).astype(float)
+              for k in range(3)]
+    h, w = frames[0].shape
+    rr, cc = np.mgrid[0:h, 0:w].astype(float)
+    X, Z = (cc - col_c) * 0.468, (row_c - rr) * 0.468
+    r = np.hypot(X, Z)
+    H = np.interp(X, t["X_mm"], t["H_mm"], left=np.nan, right=np.nan)
+    S = np.interp(X, t["X_mm"], t["S_mm"], left=np.nan, right=np.nan)
+    assert frames[0][r > 57.0].mean() < 10 < frames[0][(Z < H - 6) & (r < 50)].mean()
+    diff = np.abs(frames[1] - frames[0])
+    layer = (Z > H + 1) & (Z < S - 1) & (r < 50)
+    deep = (Z < H - 15) & (r < 30)
+    assert layer.sum() > 50 and deep.sum() > 50
+    assert diff[layer].mean() > 3 * diff[deep].mean()
+
+
+def test_bad_arc_arguments_are_input_errors(tmp_path):
+    with pytest.raises(InputError, match="interface"):
+        ind.render_independent_drum(tmp_path / "x", interface="bent")
+    with pytest.raises(InputError, match="arc_radius_mm"):
+        ind.render_independent_drum(tmp_path / "x", interface="arc", arc_radius_mm=100.0)
+    with pytest.raises(InputError, match="arc_radius_mm"):
+        ind.render_independent_drum(tmp_path / "x", interface="arc", arc_radius_mm=230.0, theta_deg=20.0)
+    assert not (tmp_path / "x").exists()
+
+
 # ------------------------------------------------------------------------------------------ scoring
 
 
@@ -529,3 +749,20 @@ def test_drum_score_measures_offsets(drum_movie, tmp_path):
     assert score["S_offset_mm"] == pytest.approx(-0.25)
     assert score["R_offset_mm"] > 0 and score["H_points"] > 20
     assert score["p_a_rel_error"] == pytest.approx(0.05) and score["best"] == "undecided"
+
+
+def test_drum_score_of_an_arc_expects_the_rendered_scenario(arc_movie, tmp_path):
+    with h5py.File(arc_movie / "truth.h5", "r") as f:
+        t = {k: f["truth"][k][:] for k in f["truth"]}
+    with h5py.File(tmp_path / "run.h5", "w") as run:
+        run["interfaces/X_mm"] = t["X_mm"]
+        run["interfaces/H_mm"] = t["H_mm"]
+        run["interfaces/S_mm"] = t["S_mm"]
+        run["interfaces/curvilinear/X_mm"] = t["X_mm"]
+        run["interfaces/curvilinear/R_mm"] = t["R_mm"] - 0.3
+        run.create_group("closures").attrs.update(dict(p_a_per_s=9.0, p_b_per_s=13.0 * 0.97, best="undecided"))
+    score = ind.score_drum_run(tmp_path / "run.h5", arc_movie / "truth.h5")
+    assert score["H_rms_mm"] == pytest.approx(0.0, abs=1e-12) and score["R_offset_mm"] == pytest.approx(-0.3)
+    assert score["p_b_rel_error"] == pytest.approx(-0.03) and score["p_rel_error"] == pytest.approx(-0.03)
+    assert math.isnan(score["p_a_rel_error"])  # no single p_a is true for a varying slope
+    assert score["best_expected"] == "b" and score["best_ok"] is False
