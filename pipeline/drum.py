@@ -17,8 +17,10 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import logging
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -156,11 +158,12 @@ def analyse_view(path: Path, centre_px, label: str, scene: Scene, omega_rpm: flo
     """
     # the bursts read frames in order: decode them ahead, on two threads (decoding is most of the work)
     source = frames.source if frames is not None else open_frames(path)  # opened once (it decodes frame 0)
-    src = ReadAhead(source, ahead=12, workers=2, stream=frames)
+    settings = settings_of(scene)
+    # the first burst is read twice (the axis check, then the pass): kept, not decoded again
+    src = ReadAhead(source, ahead=12, workers=2, stream=frames, replay=settings.burst_frames)
     px = scene.scene.pixel_size_mm
     radius_mm = scene.drum.diameter_mm / 2
     bead_px = scene.beads.diameter_mm / px
-    settings = settings_of(scene)
     mean, spread = frame_stats(src, settings.burst_frames)
     if centre_px is None:
         fit = find_axis(mean, spread, radius_mm / px, bead_px, label)
@@ -170,9 +173,26 @@ def analyse_view(path: Path, centre_px, label: str, scene: Scene, omega_rpm: flo
     else:
         centre = (float(centre_px[0]), float(centre_px[1]))
     geom = ViewGeometry(centre, px, radius_mm, omega_rpm * RPM, scene.scene.fps)
+    # a given axis is checked against the rim while the pass runs (the check takes ~0.2-0.3 s and
+    # the pass waits for the decoding part of the time); its refusal comes first either way
+    checked: list[BaseException] = []
+    checker = None
     if centre_px is not None:
-        check_axis(mean, spread, geom, bead_px, label)
-    prof = extract_interfaces(src, geom, settings, bead_px=bead_px, where=label, progress=progress)
+        def check() -> None:
+            try:
+                check_axis(mean, spread, geom, bead_px, label)
+            except BaseException as exc:  # re-raised in this thread below
+                checked.append(exc)
+
+        checker = threading.Thread(target=check, daemon=True)
+        checker.start()
+    try:
+        prof = extract_interfaces(src, geom, settings, bead_px=bead_px, where=label, progress=progress)
+    finally:
+        if checker is not None:
+            checker.join()
+            if checked:
+                raise checked[0]
     info = ViewResult(str(path), centre, centre_px is None, len(src), prof.threshold, prof.highlight_radius_px)
     return prof, info
 
@@ -204,9 +224,6 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
         Omega missing or zero, missing gamma_dot, unreadable frames, a rim that does not fit, no
         flowing layer found, too few points for appendix C or the fits.
     """
-    from closures.fitting import fit_drum, flow_rate_exact
-    from closures.geometry import curvilinear
-
     if scene.scene.kind != "drum":
         raise ConfigError(f"{scene.source or 'scene'}: scene.kind must be \"drum\" for the drum stage")
     omega_rpm = omega_of(scene)
@@ -214,6 +231,10 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
     radius_mm = scene.drum.diameter_mm / 2
     timing: dict[str, float] = {}
 
+    # the closure modules (scipy.interpolate, ~0.3 s) are imported while the frames are read: the
+    # pass waits for the decoding much of the time, and its kernels release the GIL
+    importer = threading.Thread(target=importlib.import_module, args=("closures.fitting",), daemon=True)
+    importer.start()
     t0 = time.perf_counter()
     views, infos = [], []
     for path, centre, label in view_list(scene):
@@ -223,6 +244,9 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
         infos.append(info)
     prof = stitch(views, scene.scene.pixel_size_mm)
     timing["interfaces"] = time.perf_counter() - t0
+    importer.join()
+    from closures.fitting import fit_drum, flow_rate_exact
+    from closures.geometry import curvilinear
 
     t0 = time.perf_counter()
     smoothing = scene.interfaces.smoothing

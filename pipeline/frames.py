@@ -492,10 +492,15 @@ class ReadAhead(FrameReader):
     decoded while the current one is processed.  Any other access reads the source directly, and
     the read-ahead resumes where it was.  ``stream``: frames 0, 1, 2, ... of ``source`` already
     being decoded (a :class:`ForkedDecoder` or :class:`Prefetcher` started early), used in place
-    of a read-ahead of its own.
+    of a read-ahead of its own.  ``replay``: the last that many frames read in order are kept, so
+    that reading them again (a first look at the movie, then the pass over it) does not decode
+    them again.
     """
 
-    def __init__(self, source: FrameSource, ahead: int = 8, workers: int = 1, stream: Iterator | None = None):
+    def __init__(self, source: FrameSource, ahead: int = 8, workers: int = 1, stream: Iterator | None = None,
+                 replay: int = 0):
+        from collections import OrderedDict
+
         self.source = source
         self._workers = workers
         self.shape, self.dtype = source.shape, source.dtype
@@ -504,6 +509,8 @@ class ReadAhead(FrameReader):
         self._ahead = ahead
         self._stream: Iterator | None = stream
         self._next = 0
+        self._replay = int(replay)
+        self._recent: OrderedDict[int, np.ndarray] = OrderedDict()
 
     def __len__(self) -> int:
         return len(self.source)
@@ -513,11 +520,17 @@ class ReadAhead(FrameReader):
 
     def get_frame(self, i: int) -> np.ndarray:
         if i != self._next:
-            return self.source.get_frame(i)
+            kept = self._recent.get(i)
+            return kept if kept is not None else self.source.get_frame(i)
         if self._stream is None:
             self._stream = prefetch(self.source, ahead=self._ahead, workers=self._workers, start=i)
         self._next += 1
-        return next(self._stream)
+        frame = next(self._stream)
+        if self._replay > 0:
+            self._recent[i] = frame
+            if len(self._recent) > self._replay:
+                self._recent.popitem(last=False)
+        return frame
 
     def close(self) -> None:
         if self._stream is not None:

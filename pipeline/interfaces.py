@@ -282,19 +282,29 @@ def find_axis(mean_img: np.ndarray, std_img: np.ndarray, radius_px: float, bead_
         raise InputError(f"{where}: no circle of the drum's diameter ({2 * radius_px:.0f} px) fits the rim "
                          "around the moving beads: the drum rim does not fit; give drum.centre_px")
     centre, cols, rows, near = best
-    n = int(near.sum())
-    res = np.hypot(cols[near] - centre[0], rows[near] - centre[1]) - radius_px
-    rms = float(np.sqrt(np.mean(res ** 2))) if n else float("inf")
-    ang = np.sort(np.arctan2(rows[near] - centre[1], cols[near] - centre[0]))
-    gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi])) if n else np.array([2 * np.pi])
-    arc = float(np.degrees(2 * np.pi - gaps.max()))
-    fit = RimFit((float(centre[0]), float(centre[1])), rms, n, arc)
-    if rms > MAX_RIM_RMS_PX or arc < 15.0 or n < 30:
+    fit = rim_fit(centre, cols[near], rows[near], radius_px)
+    if not rim_fits(fit):
         raise InputError(
             f"{where}: the drum rim does not fit a circle of the drum's diameter "
-            f"(best centre [{centre[0]:.1f}, {centre[1]:.1f}] px: rms {rms:.1f} px over a {arc:.0f} deg arc "
-            f"with {n} points); give drum.centre_px")
+            f"(best centre [{centre[0]:.1f}, {centre[1]:.1f}] px: rms {fit.rms_px:.1f} px over a "
+            f"{fit.arc_deg:.0f} deg arc with {fit.n_points} points); give drum.centre_px")
     return fit
+
+
+def rim_fit(centre, cols: np.ndarray, rows: np.ndarray, radius_px: float) -> RimFit:
+    """The rim circle of ``radius_px`` about ``centre`` against its edge points: rms distance (px),
+    number of points and the arc they span (deg)."""
+    n = int(cols.size)
+    res = np.hypot(cols - centre[0], rows - centre[1]) - radius_px
+    rms = float(np.sqrt(np.mean(res ** 2))) if n else float("inf")
+    ang = np.sort(np.arctan2(rows - centre[1], cols - centre[0]))
+    gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi])) if n else np.array([2 * np.pi])
+    return RimFit((float(centre[0]), float(centre[1])), rms, n, float(np.degrees(2 * np.pi - gaps.max())))
+
+
+def rim_fits(fit: RimFit) -> bool:
+    """Whether edge points make a rim: rms under MAX_RIM_RMS_PX over an arc of 15 deg, 30 points."""
+    return fit.rms_px <= MAX_RIM_RMS_PX and fit.arc_deg >= 15.0 and fit.n_points >= 30
 
 
 RIM_GAP_PX = 2.0  # an edge closer than this beyond the drum's content blurs into the content's own edge
@@ -473,12 +483,26 @@ def check_axis(mean_img: np.ndarray, std_img: np.ndarray, geom: ViewGeometry, be
     if inside.mean() < 0.05:
         raise InputError(f"{where}: drum.centre_px = {list(geom.centre_px)} puts the frame outside the drum "
                          f"(radius {geom.radius_px:.0f} px)")
+    tol = max(3 * bead_px, 10.0)
+    # the cheap check first: the rim's edge found next to the given circle, and sharpening onto it
+    # moves the centre by less than the tolerance (no search over the frame needed)
+    mask = moving_mask(std_img, bead_px)
+    if mask.any() and not mask.all():
+        refined = refine_on_rim_edge(mean_img, std_img, np.array(geom.centre_px, float), geom.radius_px,
+                                     bead_px, band_px=15.0, still_std=float(np.median(std_img[~mask])))
+        if refined is not None:
+            c, cols, rows = refined
+            res = np.hypot(cols - c[0], rows - c[1]) - geom.radius_px
+            near = np.abs(res) < 3.0
+            if rim_fits(rim_fit(c, cols[near], rows[near], geom.radius_px)) and \
+                    math.hypot(c[0] - geom.centre_px[0], c[1] - geom.centre_px[1]) <= tol:
+                return
     try:
         fit = find_axis(mean_img, std_img, geom.radius_px, bead_px, where)
     except InputError:
         return  # no rim in view: nothing to check against
     off = math.hypot(fit.centre_px[0] - geom.centre_px[0], fit.centre_px[1] - geom.centre_px[1])
-    if off > max(3 * bead_px, 10.0):
+    if off > tol:
         raise InputError(f"{where}: drum.centre_px = {list(geom.centre_px)} does not match the rim seen "
                          f"around [{fit.centre_px[0]:.1f}, {fit.centre_px[1]:.1f}] ({off:.0f} px away)")
 
