@@ -362,3 +362,19 @@ def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
     write_closures(gcl, result.closures)
     gcl.attrs["gamma_dot_source"] = result.gamma_dot_source
     return ["interfaces", "interfaces/curvilinear", "closures"]
+
+
+def warm_up() -> None:
+    """Run the drum stage's compiled kernels once on tiny uint8 frames (compiling or loading them),
+    so that processes started side by side (``drumflow batch``) find them cached instead of
+    compiling them all at once."""
+    from .interfaces import compare_pieces, turn
+
+    rng = np.random.default_rng(0)
+    prev, cur = (rng.integers(0, 255, (24, 32), dtype=np.uint8) for _ in range(2))
+    c, s = math.cos(0.01), math.sin(0.01)
+    turned = np.array([[c, -s, 0.5], [s, c, -0.5]])
+    back = np.array([[c, s, -0.5], [-s, c, 0.5]])
+    flags = np.zeros(prev.shape, np.uint8)
+    compare_pieces(prev, cur, [(0, 24, 0, 32, [turned, back])], np.full(256, 20, np.uint8), None, flags)
+    turn(cur, turned, (32, 24))

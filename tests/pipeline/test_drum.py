@@ -207,3 +207,12 @@ def test_lag_bias_model_recovers_a_lag_linear_bias():
     same, none = fit_lag_bias(few, w, omega, fps)
     assert same is few and none.n_columns == 0 and math.isnan(none.beta)
     assert fit_lag_bias(dataclasses.replace(prof, H_lag2_mm=None), w, omega, fps)[1].n_columns == 0
+
+
+def test_warm_up_compiles_the_drum_kernels():
+    """``drumflow batch`` warms the kernels in the parent before starting workers side by side."""
+    from pipeline.drum import warm_up
+    from pipeline.interfaces import flag_turned_u8, turn_cubic_u8
+
+    warm_up()
+    assert flag_turned_u8.signatures and turn_cubic_u8.signatures
