@@ -76,6 +76,19 @@ def test_read_ahead_serves_the_same_frames_in_any_order(tmp_path):
         assert [int(ra.get_frame(i)[0, 0]) for i in order] == [10 * i for i in order]
 
 
+def test_read_ahead_replays_the_frames_it_keeps_without_decoding_them_again():
+    from pipeline.frames import ReadAhead
+
+    src = CountingSource(10)
+    ra = ReadAhead(src, ahead=2, workers=1, stream=iter([src.get_frame(i) for i in range(10)]), replay=4)
+    src.decoded.clear()  # the stream above stands for frames decoded elsewhere (a forked decoder)
+    assert [int(ra.get_frame(i)[0, 0]) for i in range(6)] == list(range(6))
+    assert [int(ra.get_frame(i)[0, 0]) for i in (2, 3, 4, 5)] == [2, 3, 4, 5]  # the last 4: kept
+    assert src.decoded == []
+    assert int(ra.get_frame(1)[0, 0]) == 1 and src.decoded == [1]  # older than that: decoded again
+    assert [int(ra.get_frame(i)[0, 0]) for i in (6, 7)] == [6, 7]  # the stream goes on
+
+
 class CountingSource:
     """An in-memory source that records which frames were decoded (get_frame called)."""
 

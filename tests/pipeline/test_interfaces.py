@@ -278,3 +278,21 @@ def test_compiled_comparison_flags_what_the_cv2_comparison_flags(right3):
     np.testing.assert_array_equal(fast, each)
     assert ref.sum() > 500  # the layer's beads are flagged
     assert np.mean(fast != ref) < 0.002 and np.sum(fast != ref) < 0.02 * ref.sum()
+
+
+def test_edges_within_a_closing_radius_of_the_frame_side_are_not_profile_points():
+    """The dilation-erosion takes what lies beyond the array as set: a sloping edge meeting the
+    frame's side stays dilated there, so those columns are dropped (not the ones near the rim)."""
+    from pipeline.interfaces import column_edges
+
+    rows_n, cols_n = 60, 80
+    region = np.zeros((rows_n, cols_n), bool)
+    for c in range(cols_n):
+        region[10:30 + c // 4, c] = True  # a layer whose lower edge slopes down to the right
+    valid = np.ones_like(region)
+    geom = ViewGeometry((40.0, -100.0), 0.5, 100.0, 0.3, 250.0)
+    H0, S0 = column_edges(region, valid, (0, 0), cols_n, geom)
+    H, S = column_edges(region, valid, (0, 0), cols_n, geom, reach_px=6)
+    assert np.isfinite(H0).all() and np.isfinite(S0).all()
+    assert np.isnan(H[:6]).all() and np.isnan(H[-6:]).all() and np.isnan(S[:6]).all()
+    assert np.array_equal(H[6:-6], H0[6:-6]) and np.array_equal(S[6:-6], S0[6:-6])
