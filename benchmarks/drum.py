@@ -67,6 +67,11 @@ CASES = {  # p: the true closure coefficient; best: the scenario the fit should 
 }
 
 
+# --quick: one straight half and one curved pair of halves (the table's shape, in under a minute
+# with the other benchmarks; the other renderer's movies take ~20 s each to render)
+QUICK_CASES = ("3rpm-straight-right", "6rpm-curved-b-both")
+
+
 def make_movie(root: Path, name: str, n_frames: int) -> Path:
     case = CASES[name]
     out = root / name
@@ -259,7 +264,7 @@ def bench_drum(quick: bool) -> tuple[list[dict], list[str]]:
     with tempfile.TemporaryDirectory(prefix="drumflow-bench-") as tmp:
         root = Path(tmp)
         for name in CASES:
-            if quick and CASES[name].get("matrix"):
+            if quick and name not in QUICK_CASES:
                 continue
             t0 = time.perf_counter()
             out = make_movie(root, name, n_frames)

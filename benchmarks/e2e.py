@@ -65,7 +65,7 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
         t_dec = min(decode_seconds(files) for _ in range(2))
         out = Path(tmp) / "out.h5"
         run_cli(["run", str(scene_path), "--out", str(out), "--force"])  # compile caches
-        t_run = run_cli(["run", str(scene_path), "--out", str(out), "--force"], repeat=3)
+        t_run = run_cli(["run", str(scene_path), "--out", str(out), "--force"], repeat=1 if quick else 3)
         with h5py.File(out) as f:
             g_err = abs(f["slice"].attrs["gamma_dot_per_s"] / 34.0 - 1)
         t_lean = run_cli(["run", str(scene_path), "--out", str(out.with_name("lean.h5")), "--force", "--set",
@@ -94,12 +94,12 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
 
         m = min(n, 200)
         t_tp_frames = math.inf
-        for _ in range(2):  # the best of two, as drumflow run's is the best of three (the machine is shared)
+        for _ in range(1 if quick else 2):  # the best of two, as drumflow run's is the best of three (shared machine)
             t0 = time.perf_counter()
             peer_frames = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in files[:m]]
             peer = trackpy_slice(peer_frames, settings)
             t_tp_frames = min(t_tp_frames, (time.perf_counter() - t0) * n / m)
-        t_tp_start = peer_startup_seconds()
+        t_tp_start = peer_startup_seconds(repeat=1 if quick else 2)
         t_tp = t_tp_start + t_tp_frames
         tp_err = abs(peer.fit.gamma_dot_per_s / 34.0 - 1)
     rows += [
