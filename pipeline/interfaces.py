@@ -166,6 +166,12 @@ def moving_mask(std_img: np.ndarray, bead_px: float) -> np.ndarray:
     return m.astype(bool)
 
 
+def still_spread(std_img: np.ndarray, moving: np.ndarray) -> float:
+    """The temporal spread of still pixels (the camera's noise): its median outside the moving
+    region ``moving`` (:func:`moving_mask`), or the 5th percentile of all if everything moves."""
+    return float(np.median(std_img[~moving]) if (~moving).any() else np.percentile(std_img, 5.0))
+
+
 def region_boundary(mask: np.ndarray, bead_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Boundary pixels of a region (not on the frame border) and the unit normals pointing into it."""
     inner = mask & ~cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
@@ -179,21 +185,6 @@ def region_boundary(mask: np.ndarray, bead_px: float) -> tuple[np.ndarray, np.nd
     rows, cols = np.nonzero(inner)
     g = np.maximum(np.hypot(gx[rows, cols], gy[rows, cols]), 1e-9)
     return cols.astype(float), rows.astype(float), gx[rows, cols] / g, gy[rows, cols] / g
-
-
-def fit_circle_fixed_radius(cols, rows, radius, centre, iterations=20):
-    """Gauss-Newton fit of a circle's centre with a known radius to points (least squares)."""
-    c = np.array(centre, float)
-    for _ in range(iterations):
-        dx, dy = cols - c[0], rows - c[1]
-        dist = np.hypot(dx, dy)
-        res = dist - radius
-        J = -np.stack([dx / dist, dy / dist], axis=1)
-        step, *_ = np.linalg.lstsq(J, -res, rcond=None)
-        c += step
-        if np.hypot(*step) < 1e-4:
-            break
-    return c
 
 
 def mean_edges(mean_img: np.ndarray, bead_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -240,7 +231,7 @@ def find_axis(mean_img: np.ndarray, std_img: np.ndarray, radius_px: float, bead_
     mask = moving_mask(std_img, bead_px)
     if mask.mean() < 0.01:
         raise InputError(f"{where}: nothing moves in the first frames: no drum to find; give drum.centre_px")
-    still_std = float(np.median(std_img[~mask]) if (~mask).any() else np.percentile(std_img, 5.0))  # camera noise
+    still_std = still_spread(std_img, mask)
     pad = int(math.ceil(radius_px)) + 2
     acc = np.zeros((rows_n + 2 * pad, cols_n + 2 * pad), np.float32)
 
@@ -274,26 +265,29 @@ def find_axis(mean_img: np.ndarray, std_img: np.ndarray, radius_px: float, bead_
         c, cols, rows = refined
         if np.mean(np.hypot(mc - c[0], mr - c[1]) > radius_px + bead_px) > 0.01:
             continue
-        res = np.hypot(cols - c[0], rows - c[1]) - radius_px
-        near = np.abs(res) < 3.0
-        if best is None or near.sum() > best[3].sum():
-            best = (c, cols, rows, near)
+        fit = rim_fit(c, cols, rows, radius_px)
+        if best is None or fit.n_points > best.n_points:
+            best = fit
     if best is None:
         raise InputError(f"{where}: no circle of the drum's diameter ({2 * radius_px:.0f} px) fits the rim "
                          "around the moving beads: the drum rim does not fit; give drum.centre_px")
-    centre, cols, rows, near = best
-    fit = rim_fit(centre, cols[near], rows[near], radius_px)
-    if not rim_fits(fit):
+    if not rim_fits(best):
+        centre = best.centre_px
         raise InputError(
             f"{where}: the drum rim does not fit a circle of the drum's diameter "
-            f"(best centre [{centre[0]:.1f}, {centre[1]:.1f}] px: rms {fit.rms_px:.1f} px over a "
-            f"{fit.arc_deg:.0f} deg arc with {fit.n_points} points); give drum.centre_px")
-    return fit
+            f"(best centre [{centre[0]:.1f}, {centre[1]:.1f}] px: rms {best.rms_px:.1f} px over a "
+            f"{best.arc_deg:.0f} deg arc with {best.n_points} points); give drum.centre_px")
+    return best
+
+
+RIM_NEAR_PX = 3.0  # edge points farther than this from the circle are not the rim's
 
 
 def rim_fit(centre, cols: np.ndarray, rows: np.ndarray, radius_px: float) -> RimFit:
-    """The rim circle of ``radius_px`` about ``centre`` against its edge points: rms distance (px),
-    number of points and the arc they span (deg)."""
+    """The rim circle of ``radius_px`` about ``centre`` against the edge points within
+    :data:`RIM_NEAR_PX` of it: their rms distance (px), number and the arc they span (deg)."""
+    near = np.abs(np.hypot(cols - centre[0], rows - centre[1]) - radius_px) < RIM_NEAR_PX
+    cols, rows = cols[near], rows[near]
     n = int(cols.size)
     res = np.hypot(cols - centre[0], rows - centre[1]) - radius_px
     rms = float(np.sqrt(np.mean(res ** 2))) if n else float("inf")
@@ -435,8 +429,7 @@ def refine_on_rim_edge(mean_img: np.ndarray, std_img: np.ndarray, centre: np.nda
     img = cv2.GaussianBlur(mean_img.astype(np.float32), (0, 0), 1.0)
     spread = cv2.GaussianBlur(std_img.astype(np.float32), (0, 0), 1.0)
     if still_std is None:
-        still = ~moving_mask(std_img, bead_px)
-        still_std = float(np.median(std_img[still]) if still.any() else np.percentile(std_img, 5.0))
+        still_std = still_spread(std_img, moving_mask(std_img, bead_px))
     c = np.array(centre, float)
     result = None
     for band in (band_px, band_px / 2):
@@ -489,12 +482,10 @@ def check_axis(mean_img: np.ndarray, std_img: np.ndarray, geom: ViewGeometry, be
     mask = moving_mask(std_img, bead_px)
     if mask.any() and not mask.all():
         refined = refine_on_rim_edge(mean_img, std_img, np.array(geom.centre_px, float), geom.radius_px,
-                                     bead_px, band_px=15.0, still_std=float(np.median(std_img[~mask])))
+                                     bead_px, band_px=15.0, still_std=still_spread(std_img, mask))
         if refined is not None:
             c, cols, rows = refined
-            res = np.hypot(cols - c[0], rows - c[1]) - geom.radius_px
-            near = np.abs(res) < 3.0
-            if rim_fits(rim_fit(c, cols[near], rows[near], geom.radius_px)) and \
+            if rim_fits(rim_fit(c, cols, rows, geom.radius_px)) and \
                     math.hypot(c[0] - geom.centre_px[0], c[1] - geom.centre_px[1]) <= tol:
                 return
     try:
