@@ -22,6 +22,7 @@ import logging
 import math
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -175,24 +176,13 @@ def analyse_view(path: Path, centre_px, label: str, scene: Scene, omega_rpm: flo
     geom = ViewGeometry(centre, px, radius_mm, omega_rpm * RPM, scene.scene.fps)
     # a given axis is checked against the rim while the pass runs (the check takes ~0.2-0.3 s and
     # the pass waits for the decoding part of the time); its refusal comes first either way
-    checked: list[BaseException] = []
-    checker = None
-    if centre_px is not None:
-        def check() -> None:
-            try:
-                check_axis(mean, spread, geom, bead_px, label)
-            except BaseException as exc:  # re-raised in this thread below
-                checked.append(exc)
-
-        checker = threading.Thread(target=check, daemon=True)
-        checker.start()
-    try:
-        prof = extract_interfaces(src, geom, settings, bead_px=bead_px, where=label, progress=progress)
-    finally:
-        if checker is not None:
-            checker.join()
-            if checked:
-                raise checked[0]
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="axis-check") as pool:
+        checked = pool.submit(check_axis, mean, spread, geom, bead_px, label) if centre_px is not None else None
+        try:
+            prof = extract_interfaces(src, geom, settings, bead_px=bead_px, where=label, progress=progress)
+        finally:
+            if checked is not None:
+                checked.result()  # raises the check's refusal, before any error of the pass
     info = ViewResult(str(path), centre, centre_px is None, len(src), prof.threshold, prof.highlight_radius_px)
     return prof, info
 

@@ -529,8 +529,6 @@ def compare_turned(prev: np.ndarray, cur: np.ndarray, warps: list, box: tuple[in
     size = (x1 - x0, y1 - y0)
     prev_w = turn(prev, warps[0], size) if warps else p
     cur_b = turn(cur, warps[1], size) if warps else c
-    if warps and kernel is None and cur.dtype == np.uint8 and isinstance(threshold, np.ndarray):
-        return changed_either_u8(prev_w, cur_b, cur, prev, x0, y0, threshold)  # the same flags in one pass
     return changed(prev_w, c, threshold, kernel) | changed(cur_b, p, threshold, kernel)
 
 
