@@ -939,6 +939,20 @@ def drum_chord_geometry(*, diameter_mm: float, bead_diameter_mm: float, omega_rp
 
 
 @numba.njit(cache=True)
+def _turn_to_entry(r, ang, xe, ze, om, rem):
+    """A bed centre at radius r and polar angle ang turning rigidly at om (rad/s) for rem seconds,
+    stopped where its circle meets the interface at (xe, ze), if it gets there.
+
+    Returns (x, z, time left, entered): the time left is 0 and entered False if it stays in the bed.
+    """
+    t_in = ((math.atan2(ze, xe) - ang) % (2.0 * math.pi)) / om
+    if rem < t_in:
+        ang += om * rem
+        return r * math.cos(ang), r * math.sin(ang), 0.0, False
+    return xe, ze, rem - t_in, True
+
+
+@numba.njit(cache=True)
 def _advance_drum(X, Z, dt, r0, theta, a, b):
     """Move centres exactly by dt through the bed (rigid rotation at b = |Omega|) and the layer.
 
@@ -953,7 +967,6 @@ def _advance_drum(X, Z, dt, r0, theta, a, b):
     fz = -r0 * c
     we = math.sqrt(a * b)
     k = math.sqrt(a / b)
-    two_pi = 2.0 * math.pi
     for i in range(X.shape[0]):
         x = X[i]
         z = Z[i]
@@ -987,19 +1000,7 @@ def _advance_drum(X, Z, dt, r0, theta, a, b):
                     x, z, rem = r * math.cos(ang), r * math.sin(ang), 0.0
                     continue
                 s_in = math.sqrt(r * r - r0 * r0)
-                ang_in = math.atan2(fz + s_in * sn, fx + s_in * c)
-                dang = (ang_in - ang) % two_pi
-                t_in = dang / b
-                if rem < t_in:
-                    ang += b * rem
-                    x = r * math.cos(ang)
-                    z = r * math.sin(ang)
-                    rem = 0.0
-                else:
-                    x = fx + s_in * c
-                    z = fz + s_in * sn
-                    rem -= t_in
-                    layer = True
+                x, z, rem, layer = _turn_to_entry(r, ang, fx + s_in * c, fz + s_in * sn, b, rem)
         X[i] = x
         Z[i] = z
 
@@ -1332,18 +1333,9 @@ def _advance_arc(X, Z, dt, r0, theta_m, Ra, om, p, scen_b, xg, wg):
                     x, z, rem = r * math.cos(ang), r * math.sin(ang), 0.0
                     continue
                 phi_in = 2.0 * math.asin(min(math.sqrt((r * r - r0 * r0) / (4.0 * Ra * c)), 1.0))
-                xe = Cx + Ra * math.cos(psi_m + phi_in)
-                ze = Cz + Ra * math.sin(psi_m + phi_in)
-                t_in = ((math.atan2(ze, xe) - ang) % two_pi) / om
-                if rem < t_in:
-                    ang += om * rem
-                    x = r * math.cos(ang)
-                    z = r * math.sin(ang)
-                    rem = 0.0
-                else:
-                    x, z = xe, ze  # the layer branch starts it at chi = 0 of this streamline
-                    rem -= t_in
-                    layer = True
+                # entering, the layer branch starts it at chi = 0 of this streamline
+                x, z, rem, layer = _turn_to_entry(r, ang, Cx + Ra * math.cos(psi_m + phi_in),
+                                                  Cz + Ra * math.sin(psi_m + phi_in), om, rem)
         X[i] = x
         Z[i] = z
 
