@@ -1362,14 +1362,7 @@ def _arc_truth_profiles(geom: DrumArc, X_mm: np.ndarray, bead_diameter_mm: float
         q = np.where(on_arc, 0.5 * geom.omega_per_s * (geom.Lc_mm ** 2 - X ** 2 - H ** 2), np.nan)
     out = dict(X_mm=X, H_mm=H, R_mm=R, s_mm=s, x_mm=geom.l_mm - s, theta_deg=np.degrees(th_m + phi),
                q_mm2_per_s=q, p_eff_per_s=np.where(on_arc, geom.p_eff_per_s(np.nan_to_num(phi)), np.nan))
-    ss = np.linspace(-geom.l_mm, geom.l_mm, 40001)
-    for name, offset in (("S_mm", 0.0), ("S_top_mm", bead_diameter_mm / 2)):
-        Xs, Zs = geom.to_xz(ss, geom.R_mm(ss) + offset)
-        fold = np.flatnonzero(np.diff(Xs) <= 0)
-        lo = fold.max() + 1 if fold.size else 0  # the branch where X grows with s
-        valid = (X >= Xs[0]) & (X >= Xs[lo]) & (X <= Xs[-1])
-        out[name] = np.where(valid, np.interp(X, Xs[lo:], Zs[lo:]), np.nan)
-    return out
+    return out | _free_surface_truth(geom, X, bead_diameter_mm)
 
 
 def _drum_initial_packing(rng: np.random.Generator, geom: DrumChord | DrumArc, d: float, gap: float,
@@ -1443,8 +1436,16 @@ def drum_truth_profiles(geom: DrumChord | DrumArc, X_mm: np.ndarray, bead_diamet
                theta_deg=np.where(on_chord, geom.theta_deg, np.nan),
                q_mm2_per_s=0.5 * geom.omega_per_s * (l ** 2 - s ** 2),
                p_eff_per_s=np.where(on_chord, geom.p_eff_per_s, np.nan))
+    return out | _free_surface_truth(geom, X, bead_diameter_mm)
+
+
+def _free_surface_truth(geom: DrumChord | DrumArc, X: np.ndarray, bead_diameter_mm: float) -> dict:
+    """``S_mm`` (the free surface one R along the interface's normal) and ``S_top_mm`` (d/2 further)
+    on the grid X, from the surface traced along the whole interface (s from -l to l): the branch
+    where X grows with s, NaN where it folds back near the lower wall or lies outside."""
+    ss = np.linspace(-geom.l_mm, geom.l_mm, 40001)
+    out = {}
     for name, offset in (("S_mm", 0.0), ("S_top_mm", bead_diameter_mm / 2)):
-        ss = np.linspace(-l, l, 40001)
         Xs, Zs = geom.to_xz(ss, geom.R_mm(ss) + offset)
         fold = np.flatnonzero(np.diff(Xs) <= 0)
         lo = fold.max() + 1 if fold.size else 0  # the branch where X grows with s
