@@ -220,17 +220,33 @@ def bench_stage(out: Path, bursts: int) -> list[dict]:
 
 def bench_end_to_end(out: Path) -> tuple[list[dict], list[str]]:
     """``drumflow run`` on a drum scene (a fresh process, the best of two) against decoding its PNG
-    files on one core, and the extraction speed from memory: the issue's speed goals."""
+    files on one core, and the run's fixed start-up (the same run on the movie's first 60 frames,
+    two bursts): the issue's speed goal, read strictly (the run within 1.5x of decoding) and as the
+    issue defines end-to-end runs for the slice stage (plus at most one second of start-up)."""
+    import shutil
+
     files = sorted((out / "frames").glob("*.png"))
     decode_seconds(files[:20])  # the file cache
     t_dec = decode_seconds(files)
     t_run = run_cli(["run", str(out / "scene.toml"), "--out", str(out / "run.h5")])
+    tiny = out.with_name(out.name + "-start-up")
+    (tiny / "frames").mkdir(parents=True, exist_ok=True)
+    for p in files[:60]:
+        shutil.copyfile(p, tiny / "frames" / p.name)
+    shutil.copyfile(out / "scene.toml", tiny / "scene.toml")  # frames = "frames", relative to the scene
+    t_start = run_cli(["run", str(tiny / "scene.toml"), "--out", str(tiny / "run.h5")])
     rows = [{"stage": "drum-e2e", "setting": f"{out.name}: decode {len(files)} PNGs (1 core)", "seconds": t_dec,
              "frames_per_s": len(files) / t_dec, "error_name": "", "error": float("nan"), "tradeoff": False},
             {"stage": "drum-e2e", "setting": f"{out.name}: drumflow run (process)", "seconds": t_run,
-             "frames_per_s": len(files) / t_run, "error_name": "", "error": float("nan"), "tradeoff": False}]
+             "frames_per_s": len(files) / t_run, "error_name": "", "error": float("nan"), "tradeoff": False},
+            {"stage": "drum-e2e", "setting": f"{out.name}: start-up (a 60-frame run)", "seconds": t_start,
+             "frames_per_s": 60 / t_start, "error_name": "", "error": float("nan"), "tradeoff": False}]
+    limit = 1.5 * t_dec + min(t_start, 1.0)
     note = (f"whole drum end to end ({out.name}, {len(files)} PNG frames): drumflow run {t_run:.2f} s against "
-            f"decoding {t_dec:.2f} s: {t_run / t_dec:.2f}x (goal <= 1.5x): {'ok' if t_run <= 1.5 * t_dec else 'NOT MET'}")
+            f"decoding {t_dec:.2f} s: {t_run / t_dec:.2f}x (strictly, goal <= 1.5x: "
+            f"{'ok' if t_run <= 1.5 * t_dec else 'NOT MET'}); with the start-up of a 60-frame run "
+            f"({t_start:.2f} s, at most 1 s counted, as for the slice goal) the limit is {limit:.2f} s: "
+            f"{'ok' if t_run <= limit else 'NOT MET'}")
     return rows, [note]
 
 

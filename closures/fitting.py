@@ -78,17 +78,14 @@ def flow_rate_exact(X_mm, H_mm, omega_rad_s: float, radius_mm: float) -> np.ndar
 def flow_rate_integrated(x_mm, X_mm, H_mm, theta_rad, omega_rad_s: float, q0: float = 0.0) -> np.ndarray:
     """q(x) = q0 + integral from x[0] to x of |Omega| w, eq. 6 integrated numerically (mm^2/s).
 
-    Composite Simpson rule on the (possibly non-uniform) x samples (scipy's
-    ``cumulative_simpson``), fourth order in the spacing.  ``q0`` is q at x[0] (0 when x[0] is
-    the top point P).
+    Composite Simpson rule on the (possibly non-uniform) x samples (:func:`cumulative_simpson`),
+    fourth order in the spacing.  ``q0`` is q at x[0] (0 when x[0] is the top point P).
 
     Raises
     ------
     InputError
         If x is not finite and strictly increasing, or Omega = 0.
     """
-    from scipy.integrate import cumulative_simpson  # here: scipy.integrate costs a run ~0.1 s to import
-
     _check_omega(omega_rad_s)
     x = np.asarray(x_mm, dtype=float)
     if x.ndim != 1 or x.size < 2 or not np.all(np.isfinite(x)) or np.any(np.diff(x) <= 0):
@@ -96,7 +93,34 @@ def flow_rate_integrated(x_mm, X_mm, H_mm, theta_rad, omega_rad_s: float, q0: fl
     w = exchange_w_mm(X_mm, H_mm, theta_rad, omega_rad_s)
     if not np.all(np.isfinite(w)):
         raise InputError("flow_rate_integrated: X, H and theta must be finite")
-    return q0 + abs(omega_rad_s) * cumulative_simpson(w, x=x, initial=0.0)
+    return q0 + abs(omega_rad_s) * cumulative_simpson(w, x)
+
+
+def cumulative_simpson(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Integral of y from x[0] to each x[i] (0 at x[0]), shape (n,), by Simpson's rule on unequal
+    intervals: each interval is integrated over the parabola through it and its next neighbour
+    (the last one, its previous), Cartwright's (2017) formula, as scipy.integrate's
+    ``cumulative_simpson`` does (same results to round-off; importing scipy.integrate costs a drum
+    run ~0.5 s of CPU).  Third order per interval, fourth overall; two points: the trapezoid.
+    """
+    y, x = np.asarray(y, dtype=float), np.asarray(x, dtype=float)
+    dx = np.diff(x)
+    if y.size < 3:
+        return np.concatenate([[0.0], np.cumsum(0.5 * dx * (y[1:] + y[:-1]))])
+
+    def first_interval(f, d):
+        """Integral over [x_i, x_i+1] of the parabola through points i, i+1, i+2 (n - 2,)."""
+        h1, h2 = d[:-1], d[1:]
+        r31, r32 = h1 / (h1 + h2), h1 / h2
+        return h1 / 6 * ((3 - r31) * f[:-2] + (3 + r31 * r32 + r31) * f[1:-1] - r31 * r32 * f[2:])
+
+    fwd = first_interval(y, dx)  # interval i from the parabola through i, i+1, i+2
+    bwd = first_interval(y[::-1], dx[::-1])[::-1]  # interval i+1 from the one through i, i+1, i+2
+    pieces = np.empty(dx.size)
+    pieces[:-1:2] = fwd[::2]
+    pieces[1::2] = bwd[::2]
+    pieces[-1] = bwd[-1]
+    return np.concatenate([[0.0], np.cumsum(pieces)])
 
 
 def _check_omega(omega_rad_s: float) -> None:

@@ -27,9 +27,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.polynomial.legendre import leggauss
-from scipy.interpolate import BSpline
-from scipy.linalg import solve_triangular
-from scipy.optimize import brentq, minimize_scalar
 
 from pipeline.errors import InputError
 
@@ -193,6 +190,71 @@ def _check_profiles(X_mm, H_mm, S_mm) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return X, H, S
 
 
+def cubic_basis(X: np.ndarray, x0: float, h: float, n_int: int, nu: int = 0
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The four cubic B-splines on uniform knots that are nonzero at each X, and their nu-th
+    derivatives.
+
+    The knots are x0 + h j (j = -3 .. n_int + 3); basis function i (0 <= i < n_int + 3) is
+    supported on [x0 + h (i - 3), x0 + h (i + 1)].  On the knot interval j (x0 + h j <= X <
+    x0 + h (j + 1), u = (X - x0) / h - j) the functions j .. j + 3 are the uniform cubic B-spline
+    pieces (1 - u)^3 / 6, (3u^3 - 6u^2 + 4) / 6, (-3u^3 + 3u^2 + 3u + 1) / 6, u^3 / 6.  Outside
+    [x0, x0 + h n_int] the end intervals' polynomials run on (the spline extrapolates with its end
+    polynomials, as scipy's BSpline does).
+
+    Returns
+    -------
+    first : (n,) int, the index of the first of the four functions (the knot interval j)
+    values : (n, 4) float, the functions' nu-th derivatives at X (per mm^nu)
+    """
+    X = np.asarray(X, dtype=float)
+    v = (X - x0) / h
+    j = np.clip(np.floor(v), 0, n_int - 1).astype(np.intp)
+    u = v - j
+    if nu == 0:
+        w = [(1 - u) ** 3 / 6, (3 * u ** 3 - 6 * u ** 2 + 4) / 6, (-3 * u ** 3 + 3 * u ** 2 + 3 * u + 1) / 6,
+             u ** 3 / 6]
+    elif nu == 1:
+        w = [-(1 - u) ** 2 / 2, (3 * u ** 2 - 4 * u) / 2, (-3 * u ** 2 + 2 * u + 1) / 2, u ** 2 / 2]
+    elif nu == 2:
+        w = [1 - u, 3 * u - 2, 1 - 3 * u, u]
+    elif nu == 3:
+        one = np.ones_like(u)
+        w = [-one, 3 * one, -3 * one, one]
+    else:
+        w = [np.zeros_like(u)] * 4
+    return j, np.stack(w, axis=-1) / h ** nu
+
+
+@dataclass(frozen=True)
+class UniformCubicSpline:
+    """y(X) = sum_i coef[i] B_i(X), cubic B-splines on the knots x0 + h j (:func:`cubic_basis`).
+
+    ``coef`` is (n_int + 3,) for one spline or (n_int + 3, m) for m of them on the same knots.
+    """
+
+    x0: float
+    h: float
+    n_int: int
+    coef: np.ndarray = field(repr=False)
+
+    def basis(self, X, nu: int = 0) -> np.ndarray:
+        """(n, n_int + 3) matrix of every basis function's nu-th derivative at X (the design matrix)."""
+        X = np.atleast_1d(np.asarray(X, dtype=float))
+        j, w = cubic_basis(X, self.x0, self.h, self.n_int, nu)
+        B = np.zeros((X.size, self.n_int + 3))
+        rows = np.arange(X.size)[:, None]
+        B[rows, j[:, None] + np.arange(4)] = w
+        return B
+
+    def __call__(self, X, nu: int = 0):
+        X = np.asarray(X, dtype=float)
+        j, w = cubic_basis(X.ravel(), self.x0, self.h, self.n_int, nu)
+        c = self.coef[j[:, None] + np.arange(4)]  # (n, 4) or (n, 4, m)
+        y = np.einsum("nk,nk...->n...", w, c)
+        return y.reshape(X.shape + self.coef.shape[1:])
+
+
 @dataclass(frozen=True)
 class ProfileFit:
     """A smoothing fit y(X): call it like a spline, ``fit(X, nu)``; ``fit.std(X, nu)`` is the
@@ -202,7 +264,7 @@ class ProfileFit:
     the variance at X of the nu-th derivative is sigma^2 |b_nu(X) W|^2.
     """
 
-    spline: BSpline
+    spline: UniformCubicSpline
     sigma: float
     W: np.ndarray = field(repr=False)
 
@@ -211,24 +273,29 @@ class ProfileFit:
 
     def std(self, X, nu: int = 0) -> np.ndarray:
         X = np.atleast_1d(np.asarray(X, dtype=float))
-        k = self.W.shape[0]
-        basis = BSpline(self.spline.t, np.eye(k), 3)(X, nu)  # (n, k): every basis function
-        return self.sigma * np.sqrt(np.sum((basis @ self.W) ** 2, axis=1))
+        j, w = cubic_basis(X, self.spline.x0, self.spline.h, self.spline.n_int, nu)
+        bW = np.einsum("nk,nkm->nm", w, self.W[j[:, None] + np.arange(4)])  # b_nu(X) W, (n, k)
+        return self.sigma * np.sqrt(np.sum(bW ** 2, axis=1))
 
 
 def smooth_profile(X: np.ndarray, y: np.ndarray, smoothing: str | float) -> ProfileFit:
     """A penalised cubic B-spline fit y(X) (a P-spline), smoothing chosen by GCV or given.
 
     Cubic B-splines on uniform knots (about one interval per three samples, at most
-    ``MAX_INTERVALS``; three more on either side beyond the data) with a third-order difference penalty on the coefficients (Eilers & Marx
-    1996): the coefficients minimise ``|y - B a|^2 + lam |D3 a|^2``.  The penalty vanishes on
-    quadratics, so lines and parabolas are reproduced for any lam, and the fit imposes no
-    boundary condition (a natural smoothing spline forces y'' = 0 at the ends).  With "gcv" lam
-    minimises the generalised cross-validation score n RSS / (n - tr H)^2 (Craven & Wahba 1979),
-    which needs no noise level; it is scanned on a log grid after one Demmler-Reinsch
-    diagonalisation, so every trial costs O(intervals).  A number is lam relative to
-    trace(B'B)/trace(D'D); 0 is the unpenalised least-squares spline.  The noise estimate is
-    sigma^2 = RSS / (n - tr H).  The spline extrapolates with its end polynomials.
+    ``MAX_INTERVALS``; three more on either side beyond the data) with a third-order difference
+    penalty on the coefficients (Eilers & Marx 1996): the coefficients minimise
+    ``|y - B a|^2 + lam |D3 a|^2``.  The penalty vanishes on quadratics, so lines and parabolas
+    are reproduced for any lam, and the fit imposes no boundary condition (a natural smoothing
+    spline forces y'' = 0 at the ends).  With "gcv" lam minimises the generalised
+    cross-validation score n RSS / (n - tr H)^2 (Craven & Wahba 1979), which needs no noise
+    level; after one Demmler-Reinsch diagonalisation every trial costs O(intervals), so it is
+    scanned on a log grid (0.1 decade), then on a 0.0005-decade grid between the best point's
+    neighbours.  A number is lam relative to trace(B'B)/trace(D'D); 0 is the unpenalised
+    least-squares spline.  The noise estimate is sigma^2 = RSS / (n - tr H).  The spline
+    extrapolates with its end polynomials.
+
+    numpy only (no scipy.interpolate / linalg / optimize): importing those costs a drum run
+    ~0.4 s of CPU, a quarter of its time (issue 5).
     """
     if isinstance(smoothing, str) and smoothing != "gcv":
         raise InputError(f"smoothing must be \"gcv\" or a number >= 0, got {smoothing!r}")
@@ -237,9 +304,8 @@ def smooth_profile(X: np.ndarray, y: np.ndarray, smoothing: str | float) -> Prof
     n = X.size
     n_int = int(np.clip(n // 3, 4, MAX_INTERVALS))
     h = (X[-1] - X[0]) / n_int
-    t = X[0] + h * np.arange(-3, n_int + 4)  # uniform, running on past the data: the difference
-    t[3], t[-4] = X[0], X[-1]                # penalty then acts alike on every coefficient
-    B = BSpline.design_matrix(X, t, 3).toarray()
+    knots = UniformCubicSpline(float(X[0]), float(h), n_int, np.zeros(n_int + 3))
+    B = knots.basis(X)
     k = B.shape[1]
     D = np.diff(np.eye(k), 3, axis=0)
     BtB, P, Bty = B.T @ B, D.T @ D, B.T @ y
@@ -248,33 +314,54 @@ def smooth_profile(X: np.ndarray, y: np.ndarray, smoothing: str | float) -> Prof
     # a = L^-T U diag(f) U' L^-1 B'y with f = 1 / (1 + lam ev), and tr H = sum(f).  A tiny
     # ridge keeps L defined where a knot interval holds no sample (a gap in the profile).
     L = np.linalg.cholesky(BtB + 1e-12 * np.trace(BtB) / k * np.eye(k))
-    Li = solve_triangular(L, np.eye(k), lower=True)
+    Li = np.linalg.solve(L, np.eye(k))
     ev, U = np.linalg.eigh(Li @ P @ Li.T)
     ev = np.clip(ev, 0.0, None)
     z = U.T @ (Li @ Bty)
     yy = float(y @ y)
 
-    def rss(lam: float) -> tuple[float, float]:
-        f = 1.0 / (1.0 + lam * ev)
-        return max(yy - 2.0 * np.sum(f * z * z) + np.sum((f * z) ** 2), 0.0), float(np.sum(f))
+    def rss(lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """RSS and tr H for each lam, (m,) -> (m,), (m,)."""
+        f = 1.0 / (1.0 + np.multiply.outer(lam, ev))
+        r = yy - 2.0 * (f @ (z * z)) + (f * f) @ (z * z)
+        return np.maximum(r, 0.0), f.sum(axis=-1)
 
-    def gcv(u: float) -> float:
+    def gcv(u: np.ndarray) -> np.ndarray:
         r, tr = rss(10.0 ** u * scale)
-        return n * r / max(n - tr, 1e-9) ** 2
+        return n * r / np.maximum(n - tr, 1e-9) ** 2
 
     if isinstance(smoothing, str):
         grid = np.linspace(-12.0, 6.0, 181)
-        j = int(np.argmin([gcv(u) for u in grid]))
-        lo, hi = grid[max(j - 1, 0)], grid[min(j + 1, grid.size - 1)]
-        u = minimize_scalar(gcv, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3}).x
-        lam = 10.0 ** u * scale
+        j = int(np.argmin(gcv(grid)))
+        fine = np.linspace(grid[max(j - 1, 0)], grid[min(j + 1, grid.size - 1)], 401)
+        lam = 10.0 ** fine[int(np.argmin(gcv(fine)))] * scale
     else:
         lam = float(smoothing) * scale
     f = 1.0 / (1.0 + lam * ev)
-    W = solve_triangular(L.T, U * f, lower=False)
-    r, tr = rss(lam)
+    W = np.linalg.solve(L.T, U * f)
+    r, tr = (float(a[0]) for a in rss(np.array([lam])))
     sigma = float(np.sqrt(r / max(n - tr, 1.0)))
-    return ProfileFit(spline=BSpline(t, W @ z, 3), sigma=sigma, W=W)
+    return ProfileFit(spline=UniformCubicSpline(knots.x0, knots.h, n_int, W @ z), sigma=sigma, W=W)
+
+
+def bisect_roots(f, a: np.ndarray, b: np.ndarray, xtol: float = 1e-12, rtol: float = 4e-16) -> np.ndarray:
+    """Roots of f in the brackets [a, b] (f(a) and f(b) of opposite signs), all at once, by bisection.
+
+    ``f`` maps an (n,) array to an (n,) array.  Bisection is first order (one bit per step) but
+    cannot fail on a bracket; it stops when every bracket is narrower than xtol + rtol |x|
+    (at most ~60 halvings from a bracket of a metre to 1e-12 mm).
+    """
+    a, b = np.array(a, dtype=float), np.array(b, dtype=float)
+    fa = f(a)
+    for _ in range(200):
+        if np.all(np.abs(b - a) <= xtol + rtol * np.abs(a)):
+            break
+        m = 0.5 * (a + b)
+        fm = f(m)
+        left = np.sign(fm) == np.sign(fa)  # the root is in [m, b]
+        a, fa = np.where(left, m, a), np.where(left, fm, fa)
+        b = np.where(left, b, m)
+    return 0.5 * (a + b)
 
 
 def _origin(X_pts: np.ndarray, H_fit: ProfileFit, radius_mm: float, wall_tol: float,
@@ -282,7 +369,7 @@ def _origin(X_pts: np.ndarray, H_fit: ProfileFit, radius_mm: float, wall_tol: fl
     """Where x = 0 is (flow-frame X) and its kind: "given", "P" (on the rim) or "uppermost".
 
     P is in view when the uppermost interface point seen lies within ``wall_tol`` of the rim; P is
-    then the crossing of the smoothed interface with the circle r = L (brentq), extrapolating the
+    then the crossing of the smoothed interface with the circle r = L (bisection), extrapolating the
     fit by at most a few ``wall_tol`` when the data stop just short of the rim.
     """
     span = X_pts[-1] - X_pts[0]
@@ -297,7 +384,7 @@ def _origin(X_pts: np.ndarray, H_fit: ProfileFit, radius_mm: float, wall_tol: fl
     g = lambda X: X * X + H_fit(X) ** 2 - radius_mm ** 2  # noqa: E731
     lo, hi = top - 3 * wall_tol, top + 3 * wall_tol
     if g(lo) < 0 < g(hi):
-        return float(brentq(g, lo, hi, xtol=1e-12, rtol=1e-14)), "P"
+        return float(bisect_roots(g, np.array([lo]), np.array([hi]))[0]), "P"
     return float(top), "P"
 
 
@@ -322,36 +409,42 @@ def foot_points(X_pts, H_pts, theta, S_fit: ProfileFit, S_range: tuple[float, fl
     """The free-surface point P_S on the normal through each interface point (flow frame, mm).
 
     Solves the orthogonality condition of appendix C,
-    ``f(X_S) = (X - X_S) cos theta + (H - S(X_S)) sin theta = 0``, by brentq after bracketing:
-    f decreases with X_S wherever the normal crosses the free surface transversally, so the search
-    steps left (f(X) < 0, theta > 0) or right with doubling steps.  No bracket inside the free
-    surface seen ("the normal leaves the data") gives NaN.
+    ``f(X_S) = (X - X_S) cos theta + (H - S(X_S)) sin theta = 0``, for every point at once:
+    f decreases with X_S wherever the normal crosses the free surface transversally, so a bracket
+    is found by stepping left (f(X) < 0, theta > 0) or right with doubling steps, then bisected
+    (:func:`bisect_roots`, to 1e-12 mm).  No bracket inside the free surface seen ("the normal
+    leaves the data"), or a crossing where S folds over the normal, gives NaN.
     """
+    X, H, th = (np.asarray(v, dtype=float) for v in (X_pts, H_pts, theta))
     lo_S, hi_S = S_range
-    dx = (hi_S - lo_S) / max(len(X_pts), 1)
-    XS = np.full(len(X_pts), np.nan)
-    for i, (X, H, th) in enumerate(zip(X_pts, H_pts, theta)):
-        c, s = np.cos(th), np.sin(th)
-        f = lambda u: (X - u) * c + (H - S_fit(u)) * s  # noqa: E731
-        u0 = min(max(X, lo_S), hi_S)
-        f0 = f(u0)
-        if f0 == 0.0:
-            XS[i] = u0
-            continue
-        step = -1.0 if f0 < 0 else 1.0
-        h = max(abs(S_fit(u0) - H) * abs(s), dx)
-        u1 = u0
-        while True:
-            u_next = min(max(u1 + step * h, lo_S), hi_S)
-            if np.sign(f(u_next)) != np.sign(f0):
-                a, b = sorted((u1, u_next))
-                root = brentq(f, a, b, xtol=1e-12, rtol=1e-14)
-                if c + S_fit(root, 1) * s > 0:  # transversal crossing; else S folds over the normal
-                    XS[i] = root
-                break
-            if u_next in (lo_S, hi_S):
-                break
-            u1, h = u_next, 2.0 * h
+    dx = (hi_S - lo_S) / max(len(X), 1)
+    c, s = np.cos(th), np.sin(th)
+
+    def f(u, idx=slice(None)):
+        return (X[idx] - u) * c[idx] + (H[idx] - S_fit(u)) * s[idx]
+
+    u0 = np.clip(X, lo_S, hi_S)
+    f0 = f(u0)
+    XS = np.where(f0 == 0.0, u0, np.nan)
+    step = np.where(f0 < 0, -1.0, 1.0)
+    h = np.maximum(np.abs(S_fit(u0) - H) * np.abs(s), dx)
+    u1 = u0.copy()
+    lo, hi = np.full(len(X), np.nan), np.full(len(X), np.nan)
+    searching = f0 != 0.0
+    while np.any(searching):  # doubling steps: at most ~log2(range / dx) rounds
+        i = np.flatnonzero(searching)
+        u_next = np.clip(u1[i] + step[i] * h[i], lo_S, hi_S)
+        crossed = np.sign(f(u_next, i)) != np.sign(f0[i])
+        lo[i[crossed]] = np.minimum(u1[i[crossed]], u_next[crossed])
+        hi[i[crossed]] = np.maximum(u1[i[crossed]], u_next[crossed])
+        at_end = (u_next == lo_S) | (u_next == hi_S)
+        searching[i[crossed | at_end]] = False
+        u1[i], h[i] = u_next, 2.0 * h[i]
+    found = np.flatnonzero(np.isfinite(lo))
+    if found.size:
+        root = bisect_roots(lambda u: f(u, found), lo[found], hi[found])
+        transversal = c[found] + S_fit(root, 1) * s[found] > 0  # else S folds over the normal
+        XS[found[transversal]] = root[transversal]
     ZS = np.where(np.isfinite(XS), S_fit(np.nan_to_num(XS)), np.nan)
     return XS, ZS
 

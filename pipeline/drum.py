@@ -17,10 +17,8 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import logging
 import math
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -221,10 +219,6 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
     radius_mm = scene.drum.diameter_mm / 2
     timing: dict[str, float] = {}
 
-    # the closure modules (scipy.interpolate, ~0.3 s) are imported while the frames are read: the
-    # pass waits for the decoding much of the time, and its kernels release the GIL
-    importer = threading.Thread(target=importlib.import_module, args=("closures.fitting",), daemon=True)
-    importer.start()
     t0 = time.perf_counter()
     views, infos = [], []
     for path, centre, label in view_list(scene):
@@ -234,7 +228,6 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
         infos.append(info)
     prof = stitch(views, scene.scene.pixel_size_mm)
     timing["interfaces"] = time.perf_counter() - t0
-    importer.join()
     from closures.fitting import fit_drum, flow_rate_exact
     from closures.geometry import curvilinear
 

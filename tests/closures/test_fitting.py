@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from closures.fitting import (G_MM_PER_S2, block_bootstrap_indices, block_length, constant_slope_range,
+                              cumulative_simpson,
                               fit_drum, fit_F1F2, fit_mu_eta, fit_scenarios, flow_rate_exact,
                               flow_rate_integrated, force_per_rho, rpm_to_rad_s,
                               slice_closure_check, write_closures)
@@ -83,6 +84,19 @@ def test_integrated_eq6_is_fourth_order_and_mirror_invariant(curved_a):
                                    flow_rate_integrated(s, X, H, th, om), rtol=1e-12, atol=1e-9)
     order = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(order > 3.5), order
+
+
+def test_cumulative_simpson_is_scipys_on_unequal_intervals():
+    from scipy.integrate import cumulative_simpson as scipy_cumulative_simpson
+
+    rng = np.random.default_rng(5)
+    for n in (2, 3, 4, 5, 10, 11, 200):
+        x = np.sort(rng.uniform(0.0, 3.0, n))
+        y = np.sin(3 * x) + x ** 2
+        np.testing.assert_allclose(cumulative_simpson(y, x), scipy_cumulative_simpson(y, x=x, initial=0.0),
+                                   rtol=1e-13, atol=1e-13)
+    x = np.sort(rng.uniform(0.0, 2.0, 9))
+    np.testing.assert_allclose(cumulative_simpson(x ** 2, x), x ** 3 / 3 - x[0] ** 3 / 3, atol=1e-13)  # exact on parabolas
 
 
 def test_flow_rate_bad_input():

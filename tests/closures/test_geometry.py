@@ -24,7 +24,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from closures.geometry import curvilinear, smooth_profile, write_curvilinear
+from closures.geometry import (UniformCubicSpline, bisect_roots, curvilinear, foot_points, smooth_profile,
+                               write_curvilinear)
 from pipeline.errors import InputError
 
 G = 9810.0  # mm/s^2
@@ -281,6 +282,50 @@ def test_smoothing_fit_reproduces_parabolas_for_any_penalty():
         f = smooth_profile(X, y, lam)
         np.testing.assert_allclose(f(X), y, atol=1e-7)
         np.testing.assert_allclose(f(X, 1), 0.4 - 4e-3 * X, atol=1e-6)
+
+
+def test_uniform_cubic_splines_are_scipys_bsplines():
+    """The numpy basis and its derivatives equal scipy's BSpline on the same uniform knots, inside
+    the knot range and extrapolated (the end polynomials)."""
+    from scipy.interpolate import BSpline
+
+    x0, h, n_int = -3.0, 0.7, 9
+    t = x0 + h * np.arange(-3, n_int + 4)
+    rng = np.random.default_rng(3)
+    coef = rng.normal(size=(n_int + 3, 2))
+    ours = UniformCubicSpline(x0, h, n_int, coef)
+    X = np.concatenate([np.linspace(x0 - 1.0, x0 + n_int * h + 1.0, 301), x0 + h * np.arange(n_int + 1)])
+    for nu in range(4):
+        at = X if nu < 3 else X[:301]  # the third derivative jumps at the knots: either side is right there
+        ref = BSpline(t, coef, 3)(at, nu)
+        np.testing.assert_allclose(ours(at, nu), ref, rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(ours.basis(at, nu), BSpline(t, np.eye(n_int + 3), 3)(at, nu), atol=1e-11)
+    inside = X[(X >= x0) & (X <= x0 + n_int * h)]
+    np.testing.assert_allclose(ours.basis(inside), BSpline.design_matrix(inside, t, 3).toarray(), atol=1e-14)
+    np.testing.assert_allclose(ours.basis(inside).sum(axis=1), 1.0, atol=1e-14)  # a partition of unity
+
+
+def test_bisection_finds_every_root_to_its_tolerance():
+    c = np.linspace(0.1, 50.0, 40)
+    roots = bisect_roots(lambda u: u ** 3 - c, np.zeros_like(c), np.full_like(c, 4.0))
+    np.testing.assert_allclose(roots, np.cbrt(c), atol=1e-12)
+    # a root at a bracket's end, and a decreasing function
+    np.testing.assert_allclose(bisect_roots(lambda u: 2.0 - u, np.array([0.0, 2.0]), np.array([2.0, 5.0])), 2.0,
+                               atol=1e-12)
+
+
+def test_foot_points_lie_on_the_normal_and_on_the_surface():
+    """For a straight interface under a parabolic free surface, each foot point satisfies the
+    orthogonality condition and lies on S, to the bisection's tolerance."""
+    X = np.linspace(-100.0, 100.0, 300)
+    S_fit = smooth_profile(X, 30.0 + 0.5 * X - 1e-3 * X ** 2, 0.0)
+    Xp = np.linspace(-80.0, 80.0, 33)
+    th = np.full_like(Xp, np.arctan(0.5))
+    Hp = 20.0 + 0.5 * Xp
+    XS, ZS = foot_points(Xp, Hp, th, S_fit, (X[0], X[-1]))
+    assert np.all(np.isfinite(XS))
+    np.testing.assert_allclose((Xp - XS) * np.cos(th) + (Hp - ZS) * np.sin(th), 0.0, atol=1e-9)
+    np.testing.assert_allclose(ZS, 30.0 + 0.5 * XS - 1e-3 * XS ** 2, atol=1e-8)
 
 
 def test_bad_input_is_refused(chord):
