@@ -623,7 +623,8 @@ class DrumClosures:
     F_per_rho_mm2_per_s2 (paper), F_per_rho_fitted_p_mm2_per_s2.  F1F2 (paper's convention) and
     F1F2_fitted_p per slope bin.  ``scenarios_zero_lag``: the scenario fit of the profile
     extrapolated to zero lag (None if not made) and ``best_single_lag`` the verdict before the
-    check of :func:`check_zero_lag` ("" without it).
+    check of :func:`check_zero_lag` ("" without it); ``scenarios_zero_lag_no_reach`` the same fit
+    with H's highlight-reach correction undone (the other end of that systematic; None if not made).
     """
 
     scenarios: ScenarioFit
@@ -641,9 +642,10 @@ class DrumClosures:
     F_per_rho_fitted_p_mm2_per_s2: np.ndarray = field(repr=False)
     scenarios_zero_lag: ScenarioFit | None = field(default=None, repr=False)
     best_single_lag: str = ""
+    scenarios_zero_lag_no_reach: ScenarioFit | None = field(default=None, repr=False)
 
 
-def check_zero_lag(scen: ScenarioFit, scen0: ScenarioFit) -> ScenarioFit:
+def check_zero_lag(scen: ScenarioFit, scen0: ScenarioFit, scen0_no_reach: ScenarioFit | None = None) -> ScenarioFit:
     """The scenario verdict, checked against the profile extrapolated to zero lag.
 
     H measured from frame differences k apart carries a bias linear in k that tilts R across a
@@ -655,6 +657,13 @@ def check_zero_lag(scen: ScenarioFit, scen0: ScenarioFit) -> ScenarioFit:
       verdict is kept: the lag cannot have made it.
     - Otherwise the verdict of ``scen`` stands if ``scen0`` favours the same scenario (its
       rms_a^2 - rms_b^2 has the same sign); if not, the lag made it, and it becomes "undecided".
+
+    ``scen0_no_reach``: the same zero-lag fit with H's highlight-reach correction undone
+    (:func:`pipeline.interfaces.restore_highlight_offset`).  That correction is a systematic of
+    its own size (the lowest flowing beads sit above the interface by about as much; docs/drum.md,
+    sixth pass), so the sign test is made over its range: the verdict of ``scen`` also stands if
+    ``scen0_no_reach`` favours it.  It becomes "undecided" only if the zero-lag fit favours the
+    other scenario at both ends.
     """
     if scen0.best in ("a", "b"):
         if scen0.best == scen.best:
@@ -668,17 +677,26 @@ def check_zero_lag(scen: ScenarioFit, scen0: ScenarioFit) -> ScenarioFit:
     favoured0 = "a" if scen0.d_msq_mm2 < 0 else "b"
     if favoured0 == scen.best:
         return scen
+    if scen0_no_reach is not None and ("a" if scen0_no_reach.d_msq_mm2 < 0 else "b") == scen.best:
+        return dataclasses.replace(
+            scen, reason=(f"{scen.reason}; the profile extrapolated to zero lag favours {favoured0!r} "
+                          f"(rms_a^2 - rms_b^2 = {scen0.d_msq_mm2:.3g} mm^2) but {scen.best!r} without H's "
+                          f"highlight-reach correction ({scen0_no_reach.d_msq_mm2:.3g} mm^2): within that "
+                          "systematic, no evidence against the verdict"))
     return dataclasses.replace(
         scen, best="undecided",
         reason=(f"the fit alone says {scen.best!r} but the profile extrapolated to zero lag favours "
-                f"{favoured0!r} (rms_a^2 - rms_b^2 = {scen0.d_msq_mm2:.3g} mm^2): the verdict depends "
-                "on the lag's bias of H"))
+                f"{favoured0!r} (rms_a^2 - rms_b^2 = {scen0.d_msq_mm2:.3g} mm^2"
+                + ("" if scen0_no_reach is None else
+                   f"; {scen0_no_reach.d_msq_mm2:.3g} mm^2 without H's highlight-reach correction")
+                + "): the verdict depends on the lag's bias of H"))
 
 
 def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_per_s: float, *,
              slope_tol_deg: float = 1.5, bin_deg: float = 1.0, min_contrast: float = 0.02,
              R_sys_mm=0.0, n_boot: int = 1000, seed: int = 0,
-             curv_zero_lag: Curvilinear | None = None, R_sys_zero_lag_mm: float = 0.0) -> DrumClosures:
+             curv_zero_lag: Curvilinear | None = None, R_sys_zero_lag_mm: float = 0.0,
+             curv_zero_lag_no_reach: Curvilinear | None = None) -> DrumClosures:
     """All closure fits of sections IV-V on one drum profile.
 
     q from the exact integral (needs no view of P) drives the scenario fits; where P is in view,
@@ -703,6 +721,9 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
     R_sys_zero_lag_mm : the systematic error of the zero-lag profile's R (mm, one sigma, smooth
         along the layer; ``R_sys_mm`` of its :func:`fit_scenarios`): the drum stage states the rms
         of H(2k) - H(k) about its lag-bias model (:func:`pipeline.interfaces.fit_lag_bias`).
+    curv_zero_lag_no_reach : the zero-lag profile with H's highlight-reach correction undone
+        (:func:`pipeline.interfaces.restore_highlight_offset`), or None: the other end of that
+        systematic in :func:`check_zero_lag`'s sign test (fitted with the same R_sys_zero_lag_mm).
 
     Raises
     ------
@@ -726,17 +747,22 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
 
     scen = fit_scenarios(x, R, th, q, curv.valid, min_contrast=min_contrast, R_sys_mm=R_sys_mm,
                          n_boot=n_boot, seed=seed)
-    scen0, best_single = None, ""
-    if curv_zero_lag is not None:
-        c0 = curv_zero_lag
+    scen0, scen0_nr, best_single = None, None, ""
+
+    def fit_zero_lag(c0: Curvilinear) -> ScenarioFit | None:
         q0 = flow_rate_exact(c0.X_mm, c0.H_mm, omega, radius_mm)
         try:
-            scen0 = fit_scenarios(c0.x_mm, c0.R_mm, c0.theta_rad, q0, c0.valid, min_contrast=min_contrast,
-                                  R_sys_mm=R_sys_zero_lag_mm, n_boot=n_boot, seed=seed)
+            return fit_scenarios(c0.x_mm, c0.R_mm, c0.theta_rad, q0, c0.valid, min_contrast=min_contrast,
+                                 R_sys_mm=R_sys_zero_lag_mm, n_boot=n_boot, seed=seed)
         except InputError as exc:  # too few points: no check possible, no verdict either
             log.info("zero-lag profile not fitted (%s)", exc)
+            return None
+
+    if curv_zero_lag is not None:
+        scen0 = fit_zero_lag(curv_zero_lag)
+        scen0_nr = fit_zero_lag(curv_zero_lag_no_reach) if curv_zero_lag_no_reach is not None else None
         best_single = scen.best
-        scen = check_zero_lag(scen, scen0) if scen0 is not None else dataclasses.replace(
+        scen = check_zero_lag(scen, scen0, scen0_nr) if scen0 is not None else dataclasses.replace(
             scen, best="undecided", reason="the profile extrapolated to zero lag could not be fitted")
     log.info("scenario a: p = %.3g +- %.2g /s, rms %.3g mm; b: p = %.3g +- %.2g /s, rms %.3g mm; best: %s (%s)",
              scen.p_a_per_s, scen.p_a_per_s_ci95, scen.rms_a_mm, scen.p_b_per_s, scen.p_b_per_s_ci95,
@@ -755,6 +781,7 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
     return DrumClosures(scenarios=scen, mu_eta=mu_eta, slope_range=lomega, F1F2=f12,
                         F1F2_fitted_p=f12_fit, gamma_dot_per_s=float(gamma_dot_per_s),
                         scenarios_zero_lag=scen0, best_single_lag=best_single,
+                        scenarios_zero_lag_no_reach=scen0_nr,
                         omega_rpm=float(omega_rpm), x_mm=x, q_mm2_per_s=q,
                         q_integrated_mm2_per_s=q_int, q_agreement=agreement,
                         F_per_rho_mm2_per_s2=F_paper, F_per_rho_fitted_p_mm2_per_s2=F_fit)
@@ -792,6 +819,10 @@ def write_closures(group, dc: DrumClosures) -> None:
         write_fitted(group, "p_a_zero_lag_per_s", s0.p_a_per_s, s0.p_a_per_s_ci95)
         write_fitted(group, "p_b_zero_lag_per_s", s0.p_b_per_s, s0.p_b_per_s_ci95)
         attrs.update(best_zero_lag=s0.best, rms_a_zero_lag_mm=s0.rms_a_mm, rms_b_zero_lag_mm=s0.rms_b_mm)
+    s0n = dc.scenarios_zero_lag_no_reach
+    if s0n is not None:  # the zero-lag fit without H's highlight-reach correction (check_zero_lag)
+        attrs.update(best_zero_lag_no_reach=s0n.best, rms_a_zero_lag_no_reach_mm=s0n.rms_a_mm,
+                     rms_b_zero_lag_no_reach_mm=s0n.rms_b_mm)
     for k, v in attrs.items():
         group.attrs[k] = v
     write(group, "x_mm", dc.x_mm, "mm")

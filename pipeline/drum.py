@@ -31,7 +31,7 @@ from .errors import ConfigError, InputError
 from .frames import ReadAhead, open_frames
 from .h5out import write
 from .interfaces import ExtractSettings, Profiles, ViewGeometry, check_axis, extract_interfaces, \
-    extrapolate_lag, find_axis, fit_lag_bias, frame_stats, lag_bias_rms_mm, stitch
+    extrapolate_lag, find_axis, fit_lag_bias, frame_stats, lag_bias_rms_mm, restore_highlight_offset, stitch
 from .scene import Scene, scene_views
 
 log = logging.getLogger("drumflow")
@@ -253,11 +253,21 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
         log.info("%s: lag bias of H(k): %.2f |Omega| |w| k / fps %+.2f mm (rms %.2f mm about the model, "
                  "%d columns)", label, m.beta, m.offset_mm, m.resid_rms_mm, m.n_columns)
     prof0, curv0 = extrapolate_lag(stitch([v for v, _ in modelled], scene.scene.pixel_size_mm)), None
+    curv0_no_reach = None
     if prof0 is not None:
         try:
             curv0 = appendix_c(prof0)
         except InputError as exc:
             log.warning("the profile extrapolated to zero lag has no appendix C profile (%s)", exc)
+    if curv0 is not None:
+        # the same without H's highlight-reach correction: the other end of that systematic, for
+        # the sign test of the zero-lag check (closures.fitting.check_zero_lag; docs/drum.md, sixth pass)
+        try:
+            curv0_no_reach = appendix_c(extrapolate_lag(stitch(
+                [restore_highlight_offset(v) for v, _ in modelled], scene.scene.pixel_size_mm)))
+        except InputError as exc:
+            log.warning("the zero-lag profile without the highlight-reach correction has no appendix C "
+                        "profile (%s)", exc)
     q = flow_rate_exact(curv.X_mm, curv.H_mm, omega_rpm * RPM, radius_mm)
     timing["curvilinear"] = time.perf_counter() - t0
 
@@ -265,7 +275,7 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
     c = scene.closure
     closures = fit_drum(curv, omega_rpm, radius_mm, gamma_dot, slope_tol_deg=c.slope_tol_deg,
                         bin_deg=c.bin_deg, n_boot=c.n_boot, seed=c.seed, curv_zero_lag=curv0,
-                        R_sys_zero_lag_mm=zero_lag_sys_mm(lag_models))
+                        R_sys_zero_lag_mm=zero_lag_sys_mm(lag_models), curv_zero_lag_no_reach=curv0_no_reach)
     if prof0 is not None and curv0 is None and closures.scenarios.best != "undecided":
         closures = dataclasses.replace(
             closures, best_single_lag=closures.scenarios.best, scenarios=dataclasses.replace(

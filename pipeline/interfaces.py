@@ -107,7 +107,9 @@ class Profiles:
     ``threshold`` the difference threshold at a highlight's grey level, ``centre_px`` the axis used,
     ``highlight_radius_px`` the reach removed from the edges, ``lag_frames`` the comparison lag.
     ``H_lag2_mm``: H from comparisons at twice the lag (``lag2_frames``, in a band about the
-    interface; None when not extracted), for :func:`extrapolate_lag`.
+    interface; None when not extracted), for :func:`extrapolate_lag`.  ``H_reach_mm``: the
+    vertical shift (mm, per column) by which :func:`remove_highlight_offset` moved H (and H(2k))
+    up, for :func:`restore_highlight_offset`; None when not removed.
     """
     X_mm: np.ndarray
     H_mm: np.ndarray
@@ -123,6 +125,7 @@ class Profiles:
     lag_frames: int = 0
     H_lag2_mm: np.ndarray | None = None
     lag2_frames: int = 0
+    H_reach_mm: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -1073,9 +1076,30 @@ def remove_highlight_offset(prof: Profiles, offset_mm: float, bead_px: float) ->
         fields[name] = Z + sign * shift
         bursts = getattr(prof, name.replace("_mm", "_bursts_mm"))
         fields[name.replace("_mm", "_bursts_mm")] = bursts + sign * shift[None, :]
-        if name == "H_mm" and prof.H_lag2_mm is not None:
-            fields["H_lag2_mm"] = prof.H_lag2_mm + shift
+        if name == "H_mm":
+            fields["H_reach_mm"] = shift
+            if prof.H_lag2_mm is not None:
+                fields["H_lag2_mm"] = prof.H_lag2_mm + shift
     return dataclasses.replace(prof, highlight_radius_px=offset_mm / (prof.X_mm[1] - prof.X_mm[0]), **fields)
+
+
+def restore_highlight_offset(prof: Profiles) -> Profiles:
+    """H and H(2k) moved back down by the highlight reach :func:`remove_highlight_offset` took off.
+
+    The reach correction assumes the lowest flowing beads' centres lie on the interface; measured
+    against both renderers' truths they lie above it by about as much (docs/drum.md, sixth pass),
+    so the correction of H is a systematic of its own size, r / cos(slope), and of known sign.
+    This profile is the other end of that range, for the zero-lag check
+    (:func:`closures.fitting.check_zero_lag`); S keeps its correction (it agrees with the truth
+    to ~0.1 mm).  Unchanged when no reach was removed.
+    """
+    if prof.H_reach_mm is None:
+        return prof
+    r = prof.H_reach_mm
+    return dataclasses.replace(
+        prof, H_mm=prof.H_mm - r, H_reach_mm=None,
+        H_bursts_mm=None if prof.H_bursts_mm is None else prof.H_bursts_mm - r[None, :],
+        H_lag2_mm=None if prof.H_lag2_mm is None else prof.H_lag2_mm - r)
 
 
 def average_bursts(H_b, S_b, geom: ViewGeometry, width: int, threshold: float, min_bursts: int,

@@ -396,6 +396,36 @@ def test_fit_drum_and_its_hdf5_layout(tmp_path, curv_a):
                 assert "units" in ds.attrs
 
 
+
+def test_zero_lag_sign_test_spans_the_highlight_reach_correction():
+    """H reading high by a uniform offset along the normal (R low by it) tilts the fit towards (b)
+    on a steep half; the sign test of check_zero_lag is therefore made at both ends of the reach
+    correction: an (a) verdict stands if the zero-lag fit without the correction favours (a),
+    becomes undecided only if both ends favour (b), and a significant zero-lag verdict still wins."""
+    from closures.fitting import check_zero_lag
+
+    rng = np.random.default_rng(3)
+    x = np.linspace(0, 200, 400)
+    theta = np.radians(np.linspace(51, 35, x.size))
+    q = 9000.0 * np.sin(np.pi * (x + 15) / 430)
+    R_a = np.sqrt(q / 13.0)
+    noise = rng.normal(0, 0.15, x.size)
+    ones = np.ones(x.size, bool)
+    fit_a = fit_scenarios(x, R_a + noise, theta, q, ones, n_boot=N_BOOT)
+    low = fit_scenarios(x, R_a - 0.8 + noise, theta, q, ones, n_boot=N_BOOT)
+    assert fit_a.best == "a" and low.d_msq_mm2 > fit_a.d_msq_mm2  # the offset leans to (b)
+    leaning_b = dataclasses.replace(low, best="undecided", d_msq_mm2=abs(low.d_msq_mm2) + 0.05)
+    leaning_a = dataclasses.replace(low, best="undecided", d_msq_mm2=-0.03)
+    assert check_zero_lag(fit_a, leaning_b).best == "undecided"  # as before: one end only
+    kept = check_zero_lag(fit_a, leaning_b, leaning_a)
+    assert kept.best == "a" and "highlight-reach" in kept.reason
+    assert kept.p_a_per_s == fit_a.p_a_per_s
+    dropped = check_zero_lag(fit_a, leaning_b, leaning_b)
+    assert dropped.best == "undecided" and "highlight-reach" in dropped.reason
+    decided_b = dataclasses.replace(leaning_b, best="b")
+    assert check_zero_lag(fit_a, decided_b, leaning_a).best == "b"
+
+
 def test_zero_lag_profile_carries_its_stated_systematic_error(curv_a):
     """R_sys_zero_lag_mm (the drum stage: the lag-bias model's residual) enters the zero-lag fit's
     intervals (on this exact profile p_a is otherwise exact) and leaves the lag-k fit alone."""

@@ -118,6 +118,8 @@ def test_write_drum_layout(straight3, tmp_path):
         assert (ia["lag_frames"], ia["lag2_frames"]) == (8, 16) and ia["H_lag_bias_rms_mm"] > 0
         assert f["interfaces/H_zero_lag_mm"].shape == f["interfaces/H_mm"].shape
         assert cl["best_single_lag"] in ("a", "b", "undecided") and cl["best_zero_lag"] in ("a", "b", "undecided")
+        assert cl["best_zero_lag_no_reach"] in ("a", "b", "undecided")
+        assert np.isfinite(cl["rms_a_zero_lag_no_reach_mm"]) and np.isfinite(cl["rms_b_zero_lag_no_reach_mm"])
         assert "p_a_zero_lag_per_s_ci95" in cl and "p_b_zero_lag_per_s_ci95" in cl
         # the lag-bias model behind the zero-lag check: H(k) reads low where the bed crosses the interface
         assert ia["view0_lag_bias_beta"] < 0 and 0 < ia["view0_lag_bias_resid_rms_mm"] < 1.0

@@ -189,6 +189,34 @@ def test_second_lag_measures_the_lag_bias_without_changing_lag_k(right3):
     assert lag_bias_rms_mm(prof) > 0.5 and math.isnan(lag_bias_rms_mm(alone)) and extrapolate_lag(alone) is None
 
 
+
+def test_restore_highlight_offset_undoes_the_reach_correction_of_H_only():
+    """remove_highlight_offset moves a sloping H up by r / cos(slope) (the parallel curve at the
+    reach r), H(2k) and every burst with it, S down; restore_highlight_offset puts H, H(2k) and
+    the bursts back exactly and leaves S corrected."""
+    from pipeline.interfaces import remove_highlight_offset, restore_highlight_offset
+
+    X = np.arange(400) * 0.468
+    H = -60.0 + 0.7 * X  # slope 0.7: 1 / cos = sqrt(1.49)
+    S = H + 20.0
+    bursts = np.stack([H + 0.1, H - 0.1])
+    prof = Profiles(X_mm=X, H_mm=H, S_mm=S, H_std_mm=np.zeros_like(X), S_std_mm=np.zeros_like(X),
+                    n_bursts=2, threshold=20.0, centre_px=(0.0, 0.0), H_bursts_mm=bursts,
+                    S_bursts_mm=bursts + 20.0, H_lag2_mm=H - 1.0, lag2_frames=16)
+    r_mm = 0.7
+    moved = remove_highlight_offset(prof, r_mm, BEAD_PX)
+    inner = slice(20, -20)  # away from the ends of the smoothing window
+    np.testing.assert_allclose(moved.H_mm[inner] - H[inner], r_mm * math.sqrt(1.49), rtol=1e-9)
+    np.testing.assert_allclose(moved.S_mm[inner] - S[inner], -r_mm * math.sqrt(1.49), rtol=1e-9)
+    np.testing.assert_allclose(moved.H_lag2_mm - moved.H_mm, -1.0, atol=1e-12)
+    back = restore_highlight_offset(moved)
+    np.testing.assert_allclose(back.H_mm, H, atol=1e-12)
+    np.testing.assert_allclose(back.H_lag2_mm, H - 1.0, atol=1e-12)
+    np.testing.assert_allclose(back.H_bursts_mm, bursts, atol=1e-12)
+    assert np.array_equal(back.S_mm, moved.S_mm) and back.H_reach_mm is None
+    assert restore_highlight_offset(back) is back and restore_highlight_offset(prof) is prof  # none removed
+
+
 def gaussian_spots(shape: tuple[int, int], centres: np.ndarray, sigma_px: float = 1.2) -> np.ndarray:
     """Grey image (float) of Gaussian highlights of 150 grey levels on a background of 20 at ``centres`` (n, 2) (col, row)."""
     rr, cc = np.mgrid[0:shape[0], 0:shape[1]].astype(float)
