@@ -126,7 +126,9 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
         f"trackpy decode+locate+link on the same files: {t_tp:.2f} s (start-up {t_tp_start:.2f} s + "
         f"{t_tp_frames / n * 1e3:.1f} ms/frame, timed on {m}); drumflow run is {t_tp / t_run:.1f}x faster end to "
         f"end (goal >= 10x: {'ok' if t_tp >= 10 * t_run else 'NOT MET'}), and {t_tp_frames / t_ana:.0f}x on "
-        f"analysis alone",
+        f"analysis alone; beyond the two start-ups, {t_tp_frames / n * 1e3:.1f} ms/frame against drumflow's "
+        f"{(t_run - t_start) / (n - 12) * 1e3:.2f} ms/frame (decoding included): "
+        f"{t_tp_frames / n / ((t_run - t_start) / (n - 12)):.0f}x, the ratio a longer movie tends to",
         f"skips: products off saves {t_run - t_lean:+.2f} s; --update after a fit change takes {t_update:.2f} s "
         f"instead of {t_run:.2f} s",
     ]
