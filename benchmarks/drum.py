@@ -227,7 +227,7 @@ def bench_end_to_end(out: Path) -> tuple[list[dict], list[str]]:
 
     files = sorted((out / "frames").glob("*.png"))
     decode_seconds(files[:20])  # the file cache
-    t_dec = decode_seconds(files)
+    t_dec = min(decode_seconds(files) for _ in range(2))  # the best of two, as the run (shared machine)
     t_run = run_cli(["run", str(out / "scene.toml"), "--out", str(out / "run.h5")])
     tiny = out.with_name(out.name + "-start-up")
     (tiny / "frames").mkdir(parents=True, exist_ok=True)
