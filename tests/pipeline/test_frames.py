@@ -41,7 +41,8 @@ def test_multipage_tiff_pages_and_stacks(tmp_path):
     with tifffile.TiffWriter(tmp_path / "pages.tif") as tw:
         for page in stack:
             tw.write(page, photometric="minisblack")
-    tifffile.imwrite(tmp_path / "stack.tif", stack)  # one page holding the stack
+    tifffile.imwrite(tmp_path / "stack.tif", stack, photometric="minisblack",
+                     planarconfig="separate")  # one page holding the stack
     for name in ("pages.tif", "stack.tif"):
         src = open_frames(tmp_path / name)
         assert isinstance(src, MultipageTiff) and len(src) == 3 and src.shape == (4, 5)
