@@ -226,6 +226,16 @@ def cubic_basis(X: np.ndarray, x0: float, h: float, n_int: int, nu: int = 0
     return j, np.stack(w, axis=-1) / h ** nu
 
 
+def cubic_design_matrix(X, x0: float, h: float, n_int: int, nu: int = 0) -> np.ndarray:
+    """(n, n_int + 3) matrix of every basis function's nu-th derivative at X (:func:`cubic_basis`'s
+    knots): the design matrix of a least-squares fit on them."""
+    X = np.atleast_1d(np.asarray(X, dtype=float))
+    j, w = cubic_basis(X, x0, h, n_int, nu)
+    B = np.zeros((X.size, n_int + 3))
+    B[np.arange(X.size)[:, None], j[:, None] + np.arange(4)] = w
+    return B
+
+
 @dataclass(frozen=True)
 class UniformCubicSpline:
     """y(X) = sum_i coef[i] B_i(X), cubic B-splines on the knots x0 + h j (:func:`cubic_basis`).
@@ -237,15 +247,6 @@ class UniformCubicSpline:
     h: float
     n_int: int
     coef: np.ndarray = field(repr=False)
-
-    def basis(self, X, nu: int = 0) -> np.ndarray:
-        """(n, n_int + 3) matrix of every basis function's nu-th derivative at X (the design matrix)."""
-        X = np.atleast_1d(np.asarray(X, dtype=float))
-        j, w = cubic_basis(X, self.x0, self.h, self.n_int, nu)
-        B = np.zeros((X.size, self.n_int + 3))
-        rows = np.arange(X.size)[:, None]
-        B[rows, j[:, None] + np.arange(4)] = w
-        return B
 
     def __call__(self, X, nu: int = 0):
         X = np.asarray(X, dtype=float)
@@ -304,8 +305,7 @@ def smooth_profile(X: np.ndarray, y: np.ndarray, smoothing: str | float) -> Prof
     n = X.size
     n_int = int(np.clip(n // 3, 4, MAX_INTERVALS))
     h = (X[-1] - X[0]) / n_int
-    knots = UniformCubicSpline(float(X[0]), float(h), n_int, np.zeros(n_int + 3))
-    B = knots.basis(X)
+    B = cubic_design_matrix(X, X[0], h, n_int)
     k = B.shape[1]
     D = np.diff(np.eye(k), 3, axis=0)
     BtB, P, Bty = B.T @ B, D.T @ D, B.T @ y
@@ -341,7 +341,7 @@ def smooth_profile(X: np.ndarray, y: np.ndarray, smoothing: str | float) -> Prof
     W = np.linalg.solve(L.T, U * f)
     r, tr = (float(a[0]) for a in rss(np.array([lam])))
     sigma = float(np.sqrt(r / max(n - tr, 1.0)))
-    return ProfileFit(spline=UniformCubicSpline(knots.x0, knots.h, n_int, W @ z), sigma=sigma, W=W)
+    return ProfileFit(spline=UniformCubicSpline(float(X[0]), float(h), n_int, W @ z), sigma=sigma, W=W)
 
 
 def bisect_roots(f, a: np.ndarray, b: np.ndarray, xtol: float = 1e-12, rtol: float = 4e-16) -> np.ndarray:

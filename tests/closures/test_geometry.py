@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from closures.geometry import (UniformCubicSpline, bisect_roots, curvilinear, foot_points, smooth_profile,
-                               write_curvilinear)
+from closures.geometry import (UniformCubicSpline, bisect_roots, cubic_design_matrix, curvilinear, foot_points,
+                               smooth_profile, write_curvilinear)
 from pipeline.errors import InputError
 
 G = 9810.0  # mm/s^2
@@ -299,10 +299,10 @@ def test_uniform_cubic_splines_are_scipys_bsplines():
         at = X if nu < 3 else X[:301]  # the third derivative jumps at the knots: either side is right there
         ref = BSpline(t, coef, 3)(at, nu)
         np.testing.assert_allclose(ours(at, nu), ref, rtol=1e-11, atol=1e-11)
-        np.testing.assert_allclose(ours.basis(at, nu), BSpline(t, np.eye(n_int + 3), 3)(at, nu), atol=1e-11)
+        np.testing.assert_allclose(cubic_design_matrix(at, x0, h, n_int, nu), BSpline(t, np.eye(n_int + 3), 3)(at, nu), atol=1e-11)
     inside = X[(X >= x0) & (X <= x0 + n_int * h)]
-    np.testing.assert_allclose(ours.basis(inside), BSpline.design_matrix(inside, t, 3).toarray(), atol=1e-14)
-    np.testing.assert_allclose(ours.basis(inside).sum(axis=1), 1.0, atol=1e-14)  # a partition of unity
+    np.testing.assert_allclose(cubic_design_matrix(inside, x0, h, n_int), BSpline.design_matrix(inside, t, 3).toarray(), atol=1e-14)
+    np.testing.assert_allclose(cubic_design_matrix(inside, x0, h, n_int).sum(axis=1), 1.0, atol=1e-14)  # a partition of unity
 
 
 def test_bisection_finds_every_root_to_its_tolerance():
