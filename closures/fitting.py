@@ -674,10 +674,13 @@ def check_zero_lag(scen: ScenarioFit, scen0: ScenarioFit, scen0_no_reach: Scenar
                     f"the lag-{'' if scen.best == 'undecided' else 'biased '}fit alone says {scen.best!r}"))
     if scen.best == "undecided":
         return scen
-    favoured0 = "a" if scen0.d_msq_mm2 < 0 else "b"
+    def favoured(fit: ScenarioFit) -> str:  # the scenario with the smaller rms, significant or not
+        return "a" if fit.d_msq_mm2 < 0 else "b"
+
+    favoured0 = favoured(scen0)
     if favoured0 == scen.best:
         return scen
-    if scen0_no_reach is not None and ("a" if scen0_no_reach.d_msq_mm2 < 0 else "b") == scen.best:
+    if scen0_no_reach is not None and favoured(scen0_no_reach) == scen.best:
         return dataclasses.replace(
             scen, reason=(f"{scen.reason}; the profile extrapolated to zero lag favours {favoured0!r} "
                           f"(rms_a^2 - rms_b^2 = {scen0.d_msq_mm2:.3g} mm^2) but {scen.best!r} without H's "

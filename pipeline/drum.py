@@ -221,7 +221,8 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
 
     t0 = time.perf_counter()
     views, infos = [], []
-    for path, centre, label in view_list(scene):
+    specs = view_list(scene)
+    for path, centre, label in specs:
         early = frames if frames is not None and Path(path) == Path(scene.frames_path) else None
         prof, info = analyse_view(path, centre, label, scene, omega_rpm, progress, early)
         views.append(prof)
@@ -249,7 +250,7 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
     # view, H(2k) - H(k) is replaced by its lag-bias model (beta |Omega| |w| k / fps + c)
     modelled = [fit_lag_bias(v, exchange_w_on(curv, v.X_mm), omega_rpm * RPM, scene.scene.fps) for v in views]
     lag_models = [m for _, m in modelled]
-    for label, m in zip((v[2] for v in view_list(scene)), lag_models):
+    for (*_, label), m in zip(specs, lag_models):
         log.info("%s: lag bias of H(k): %.2f |Omega| |w| k / fps %+.2f mm (rms %.2f mm about the model, "
                  "%d columns)", label, m.beta, m.offset_mm, m.resid_rms_mm, m.n_columns)
     prof0, curv0 = extrapolate_lag(stitch([v for v, _ in modelled], scene.scene.pixel_size_mm)), None
