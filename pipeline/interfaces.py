@@ -55,6 +55,7 @@ RPM = 2.0 * math.pi / 60.0
 # bicubic: bilinear interpolation blunts the highlights enough for the still bed to be flagged
 INTERPOLATION = cv2.INTER_CUBIC
 CUBIC_A = -0.75  # the Keys cubic's parameter, as cv2.INTER_CUBIC's
+MAX_CUBIC_U8_SIN = 0.7  # the compiled bicubic (:func:`turn_cubic_u8`) takes turns with |sin| below this
 TURN_DRIFT_PX = 1.0 / 64.0  # :func:`turn`'s largest sample position error (cv2 quantises to 1/32 px)
 Q25_ABS_NORMAL = 0.31864  # first quartile of |N(0, 1)|: sigma from the quietest quarter of a bin
 HIGHLIGHT_QUANTILE = 50.0  # the median isolated highlight
@@ -212,7 +213,7 @@ def mean_edges(mean_img: np.ndarray, bead_px: float) -> tuple[np.ndarray, np.nda
 
 
 def find_axis(mean_img: np.ndarray, std_img: np.ndarray, radius_px: float, bead_px: float,
-              where: str = "") -> RimFit:
+              where: str = "", moving: np.ndarray | None = None) -> RimFit:
     """The drum axis from the rim, a circle of the drum's known radius.
 
     Two cues: the rim is an edge of the time-averaged image (the wall and the world outside differ
@@ -225,13 +226,15 @@ def find_axis(mean_img: np.ndarray, std_img: np.ndarray, radius_px: float, bead_
     most rays see as an edge is the rim.  It fits if those edge points span an arc of at least
     15 deg with an rms distance under 1 px.
 
+    ``moving``: :func:`moving_mask` of ``std_img`` when the caller already has it.
+
     Raises
     ------
     InputError
         If no circle of the drum's radius fits the rim.
     """
     rows_n, cols_n = std_img.shape
-    mask = moving_mask(std_img, bead_px)
+    mask = moving_mask(std_img, bead_px) if moving is None else moving
     if mask.mean() < 0.01:
         raise InputError(f"{where}: nothing moves in the first frames: no drum to find; give drum.centre_px")
     still_std = still_spread(std_img, mask)
@@ -492,7 +495,7 @@ def check_axis(mean_img: np.ndarray, std_img: np.ndarray, geom: ViewGeometry, be
                     math.hypot(c[0] - geom.centre_px[0], c[1] - geom.centre_px[1]) <= tol:
                 return
     try:
-        fit = find_axis(mean_img, std_img, geom.radius_px, bead_px, where)
+        fit = find_axis(mean_img, std_img, geom.radius_px, bead_px, where, moving=mask)
     except InputError:
         return  # no rim in view: nothing to check against
     off = math.hypot(fit.centre_px[0] - geom.centre_px[0], fit.centre_px[1] - geom.centre_px[1])
@@ -545,7 +548,7 @@ def compare_pieces(prev: np.ndarray, cur: np.ndarray, pieces: list, threshold, k
     if not pieces:
         return
     fast = kernel is None and cur.dtype == np.uint8 and isinstance(threshold, np.ndarray) and all(
-        len(Ms) == 2 and abs(Ms[0][0, 1]) < 0.7 and abs(Ms[1][0, 1]) < 0.7 for *_, Ms in pieces)
+        len(Ms) == 2 and all(abs(M[0, 1]) < MAX_CUBIC_U8_SIN for M in Ms) for *_, Ms in pieces)
     if fast:
         boxes = np.array([piece[:4] for piece in pieces], np.int64)
         mats = np.array([piece[4] for piece in pieces], np.float64)
@@ -576,7 +579,7 @@ def turn(img: np.ndarray, M: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     uint8 frames under a rotation of less than 45 deg take :func:`turn_cubic_u8` (about 3x faster
     here than cv2's bicubic, which is not vectorised); other frames cv2.
     """
-    if img.dtype == np.uint8 and abs(M[0, 1]) < 0.7 and img.flags.c_contiguous:
+    if img.dtype == np.uint8 and abs(M[0, 1]) < MAX_CUBIC_U8_SIN and img.flags.c_contiguous:
         return turn_cubic_u8(img, M, size[0], size[1])
     return cv2.warpAffine(img, M, size, flags=INTERPOLATION, borderMode=cv2.BORDER_REPLICATE)
 
