@@ -16,7 +16,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from benchmarks.e2e import decode_seconds, run_cli
+from benchmarks.e2e import copy_first_frames, decode_seconds, run_cli
 from pipeline.drum import analyse_drum
 from pipeline.errors import InputError
 from pipeline.frames import open_frames
@@ -229,10 +229,7 @@ def bench_end_to_end(out: Path) -> tuple[list[dict], list[str]]:
     decode_seconds(files[:20])  # the file cache
     t_dec = min(decode_seconds(files) for _ in range(2))  # the best of two, as the run (shared machine)
     t_run = run_cli(["run", str(out / "scene.toml"), "--out", str(out / "run.h5")])
-    tiny = out.with_name(out.name + "-start-up")
-    (tiny / "frames").mkdir(parents=True, exist_ok=True)
-    for p in files[:60]:
-        shutil.copyfile(p, tiny / "frames" / p.name)
+    tiny = copy_first_frames(files, 60, out.with_name(out.name + "-start-up") / "frames").parent
     shutil.copyfile(out / "scene.toml", tiny / "scene.toml")  # frames = "frames", relative to the scene
     t_start = run_cli(["run", str(tiny / "scene.toml"), "--out", str(tiny / "run.h5")])
     rows = [{"stage": "drum-e2e", "setting": f"{out.name}: decode {len(files)} PNGs (1 core)", "seconds": t_dec,

@@ -24,6 +24,15 @@ def decode_seconds(files: list[Path]) -> float:
     return time.perf_counter() - t0
 
 
+def copy_first_frames(files: list[Path], n: int, dest: Path) -> Path:
+    """The first ``n`` of ``files`` copied into the folder ``dest`` (made if needed): a short movie
+    whose run measures a run's fixed start-up."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for p in files[:n]:
+        (dest / p.name).write_bytes(p.read_bytes())
+    return dest
+
+
 def run_cli(args: list[str], repeat: int = 2) -> float:
     """Wall time of a ``drumflow`` process (the best of ``repeat``: the machine is shared)."""
     best = math.inf
@@ -75,10 +84,7 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
                             "--set", "drum.centre_px=[240.0, -60.0]"], repeat=1)
         # start-up: the fixed cost of a run (interpreter, imports, compiled kernels, HDF5), measured on
         # the smallest movie a run accepts
-        tiny = Path(tmp) / "tiny"
-        tiny.mkdir()
-        for p in files[:12]:
-            (tiny / p.name).write_bytes(p.read_bytes())
+        tiny = copy_first_frames(files, 12, Path(tmp) / "tiny")
         t_start = run_cli(["run", str(tiny), "--fps", "1000", "--pixel-size", "0.227", "--bead-diameter", "3",
                            "--out", str(Path(tmp) / "tiny.h5")])
         settings = slice_settings(load_scene(scene_path))
@@ -118,6 +124,7 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
          "error_name": "gamma_dot rel", "error": tp_err},
     ]
     limit = 1.3 * t_dec + min(t_start, 1.0)
+    t_per_frame = (t_run - t_start) / (n - 12)  # what a frame beyond the 12-frame run's costs
     notes += [
         f"end to end, {n} PNG frames: drumflow run {t_run:.2f} s against decoding alone {t_dec:.2f} s and a fixed "
         f"start-up of {t_start:.2f} s (a 12-frame run): {t_run / t_dec:.2f}x decode; goal <= 1.3x decode + "
@@ -127,8 +134,8 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
         f"{t_tp_frames / n * 1e3:.1f} ms/frame, timed on {m}); drumflow run is {t_tp / t_run:.1f}x faster end to "
         f"end (goal >= 10x: {'ok' if t_tp >= 10 * t_run else 'NOT MET'}), and {t_tp_frames / t_ana:.0f}x on "
         f"analysis alone; beyond the two start-ups, {t_tp_frames / n * 1e3:.1f} ms/frame against drumflow's "
-        f"{(t_run - t_start) / (n - 12) * 1e3:.2f} ms/frame (decoding included): "
-        f"{t_tp_frames / n / ((t_run - t_start) / (n - 12)):.0f}x, the ratio a longer movie tends to",
+        f"{t_per_frame * 1e3:.2f} ms/frame (decoding included): {t_tp_frames / n / t_per_frame:.0f}x, the ratio "
+        f"a longer movie tends to",
         f"skips: products off saves {t_run - t_lean:+.2f} s; --update after a fit change takes {t_update:.2f} s "
         f"instead of {t_run:.2f} s",
     ]
