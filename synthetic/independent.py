@@ -1201,19 +1201,32 @@ def drum_arc_geometry(*, diameter_mm: float, bead_diameter_mm: float, omega_rpm:
 
 
 @numba.njit(cache=True)
-def _arc_dt_dchi(chi, phi_r, Ra, c, om, p, theta_m, scen_b):
-    """dt/dchi along the layer streamline of bed radius rho (phi_rho = phi_r), phi = phi_r cos chi.
+def _arc_p_eff(p, theta_m, phi, scen_b):
+    """p_eff at the arc's polar angle phi: p (scenario a) or p sqrt(sin(theta_m + phi)) (b)."""
+    return p * math.sqrt(math.sin(theta_m + phi)) if scen_b else p
 
-    From dpsi/dt = -2 p_eff zeta / (Ra - zeta) and zeta^2 = |Omega| Ra c G / p_eff with
-    ``G = cos phi - cos phi_r = 2 sin(phi_r cos^2(chi/2)) sin(phi_r sin^2(chi/2))`` (written as a
-    product: no cancellation). zeta ~ sin chi at both ends, so dt/dchi is smooth and positive.
-    """
+
+@numba.njit(cache=True)
+def _arc_streamline_point(chi, phi_r, Ra, c, om, p, theta_m, scen_b):
+    """(phi, p_eff, zeta) on the layer streamline of bed radius rho (phi_rho = phi_r) at chi:
+    phi = phi_r cos chi and zeta^2 = |Omega| Ra c G / p_eff, ``G = cos phi - cos phi_r =
+    2 sin(phi_r cos^2(chi/2)) sin(phi_r sin^2(chi/2))`` (written as a product: no cancellation)."""
     phi = phi_r * math.cos(chi)
-    pe = p * math.sqrt(math.sin(theta_m + phi)) if scen_b else p
+    pe = _arc_p_eff(p, theta_m, phi, scen_b)
     ch = math.cos(0.5 * chi)
     sh = math.sin(0.5 * chi)
     G = 2.0 * math.sin(phi_r * ch * ch) * math.sin(phi_r * sh * sh)
-    zeta = math.sqrt(om * Ra * c * G / pe)
+    return phi, pe, math.sqrt(om * Ra * c * G / pe)
+
+
+@numba.njit(cache=True)
+def _arc_dt_dchi(chi, phi_r, Ra, c, om, p, theta_m, scen_b):
+    """dt/dchi along the layer streamline of bed radius rho (phi_rho = phi_r), phi = phi_r cos chi.
+
+    From dpsi/dt = -2 p_eff zeta / (Ra - zeta) and zeta on the streamline
+    (:func:`_arc_streamline_point`). zeta ~ sin chi at both ends, so dt/dchi is smooth and positive.
+    """
+    _, pe, zeta = _arc_streamline_point(chi, phi_r, Ra, c, om, p, theta_m, scen_b)
     return (Ra - zeta) * phi_r * math.sin(chi) / (2.0 * pe * zeta)
 
 
@@ -1299,7 +1312,7 @@ def _advance_arc(X, Z, dt, r0, theta_m, Ra, om, p, scen_b, xg, wg):
                 dz = z - Cz
                 zeta = max(Ra - math.hypot(dx, dz), 0.0)
                 phi = (math.atan2(dz, dx) - psi_m + math.pi) % two_pi - math.pi
-                pe = p * math.sqrt(math.sin(theta_m + phi)) if scen_b else p
+                pe = _arc_p_eff(p, theta_m, phi, scen_b)
                 # cos(phi_rho) = cos(phi) - K, K = p_eff zeta^2 / (|Omega| Ra c); stable for small angles
                 K = pe * zeta * zeta / (om * Ra * c)
                 phi_r = 2.0 * math.asin(min(math.sqrt(math.sin(0.5 * phi) ** 2 + 0.5 * K), 1.0))
@@ -1309,7 +1322,6 @@ def _advance_arc(X, Z, dt, r0, theta_m, Ra, om, p, scen_b, xg, wg):
                 chi = math.atan2(math.sqrt(max((phi_r - phi) * (phi_r + phi), 0.0)), phi)
                 chi, used = _arc_layer_step(chi, rem, phi_r, Ra, c, om, p, theta_m, scen_b, xg, wg)
                 rem -= used
-                phi = phi_r * math.cos(chi)
                 if chi >= math.pi:
                     phi = -phi_r
                     zeta = 0.0
@@ -1317,11 +1329,7 @@ def _advance_arc(X, Z, dt, r0, theta_m, Ra, om, p, scen_b, xg, wg):
                     rem = max(rem, 0.0)
                 else:
                     rem = 0.0
-                    pe = p * math.sqrt(math.sin(theta_m + phi)) if scen_b else p
-                    ch = math.cos(0.5 * chi)
-                    sh = math.sin(0.5 * chi)
-                    G = 2.0 * math.sin(phi_r * ch * ch) * math.sin(phi_r * sh * sh)
-                    zeta = math.sqrt(om * Ra * c * G / pe)
+                    phi, _, zeta = _arc_streamline_point(chi, phi_r, Ra, c, om, p, theta_m, scen_b)
                 x = Cx + (Ra - zeta) * math.cos(psi_m + phi)
                 z = Cz + (Ra - zeta) * math.sin(psi_m + phi)
             else:

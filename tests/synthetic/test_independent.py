@@ -334,6 +334,17 @@ def geometry(**kw) -> ind.DrumChord:
     return ind.drum_chord_geometry(**{**base, **kw})
 
 
+def assert_returns_after(g, X, Z, period: float, *, atol_once: float, atol_steps: float, steps: int = 500):
+    """A centre at (X[0], Z[0]) on a closed circulation is back after one period, taken in one
+    step (within atol_once mm) and in ``steps`` steps (within atol_steps mm)."""
+    X2, Z2 = ind.advance_drum_beads(g, X, Z, period)
+    np.testing.assert_allclose([X2[0], Z2[0]], [X[0], Z[0]], atol=atol_once)
+    Xs, Zs = X, Z
+    for _ in range(steps):
+        Xs, Zs = ind.advance_drum_beads(g, Xs, Zs, period / steps)
+    np.testing.assert_allclose([Xs[0], Zs[0]], [X[0], Z[0]], atol=atol_steps)
+
+
 def test_drum_beads_move_exactly_with_the_bed_and_the_layer():
     g = geometry()
     om = 3 * 2 * math.pi / 60
@@ -357,12 +368,7 @@ def test_drum_beads_move_exactly_with_the_bed_and_the_layer():
     Xo, Zo = g.to_xz(np.array([-s_in]), np.array([0.0]))
     arc = (math.atan2(Zi[0], Xi[0]) - math.atan2(Zo[0], Xo[0])) % (2 * math.pi)
     period = arc / om + math.pi / math.sqrt(2 * 13.0 * om)
-    X2, Z2 = ind.advance_drum_beads(g, Xi, Zi, period)
-    np.testing.assert_allclose([X2[0], Z2[0]], [Xi[0], Zi[0]], atol=1e-9)
-    Xs, Zs = Xi, Zi
-    for _ in range(500):
-        Xs, Zs = ind.advance_drum_beads(g, Xs, Zs, period / 500)
-    np.testing.assert_allclose([Xs[0], Zs[0]], [Xi[0], Zi[0]], atol=1e-8)
+    assert_returns_after(g, Xi, Zi, period, atol_once=1e-9, atol_steps=1e-8)
 
 
 def test_drum_motion_preserves_area():
@@ -553,12 +559,7 @@ def test_arc_beads_move_with_the_bed_and_the_layer():
     np.testing.assert_allclose([Xe[0], Ze[0]], [Xo[0], Zo[0]], atol=1e-8)
     arc = (math.atan2(Zi[0], Xi[0]) - math.atan2(Zo[0], Xo[0])) % (2 * math.pi)
     period = arc / om + t_layer
-    X2, Z2 = ind.advance_drum_beads(g, Xi, Zi, period)
-    np.testing.assert_allclose([X2[0], Z2[0]], [Xi[0], Zi[0]], atol=1e-8)
-    Xs, Zs = Xi, Zi
-    for _ in range(500):
-        Xs, Zs = ind.advance_drum_beads(g, Xs, Zs, period / 500)
-    np.testing.assert_allclose([Xs[0], Zs[0]], [Xi[0], Zi[0]], atol=1e-8)
+    assert_returns_after(g, Xi, Zi, period, atol_once=1e-8, atol_steps=1e-8)
     # the free surface is a streamline: a bead on it stays on it
     Xf, Zf = g.to_xz(np.array([100.0]), g.R_mm(np.array([100.0])))
     for dt in (0.1, 0.3):  # the surface bead reaches the lower end after ~0.5 s
