@@ -7,6 +7,7 @@ start-up overlap, and then the decoding and the analysis.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import logging
 import time
 from pathlib import Path
@@ -151,11 +152,11 @@ def warm_up(kinds: set[str]) -> None:
     """Run each kind's numba kernels once on a tiny input (compiling or loading them)."""
     import numpy as np
 
-    from .link import LinkSettings, link_window
-    from .scene import scene_from_doc
-    from .slice import locate_frame, slice_settings
+    if "slice" in kinds:  # imported per kind: a drum run needs none of the slice's modules (scipy.special)
+        from .link import LinkSettings, link_window
+        from .scene import scene_from_doc
+        from .slice import locate_frame, slice_settings
 
-    if "slice" in kinds:
         yy, xx = np.mgrid[0:64, 0:64]
         img = np.zeros((64, 64))
         for cx, cy in ((20.3, 20.7), (40.2, 30.1), (25.5, 45.5)):
@@ -172,6 +173,23 @@ def warm_up(kinds: set[str]) -> None:
         except ImportError:
             return
         drum_warm_up()
+
+
+def settle_start_up(kind: str) -> None:
+    """End a quiet start-up: load the compiled kernels of a ``kind`` ("slice" or "drum") scene
+    (:func:`warm_up`), then freeze every object made so far out of the garbage collector's sight
+    (``gc.freeze``) and turn the collector on.  Nothing to do when the collector is on.
+
+    ``drumflow run`` starts with the collector off (:data:`pipeline.cli.QUIET_START`): the imports
+    and numba's first kernel load make ~1e6 objects that live as long as the process, and the
+    collections among them cost ~0.1 s.  Frozen, they are never scanned again; what the analysis
+    makes afterwards is collected as usual, so memory stays flat however long the movie.
+    """
+    if gc.isenabled():
+        return
+    warm_up({kind})
+    gc.freeze()
+    gc.enable()
 
 
 def resolve_fps(scene: Scene, source=None) -> tuple[Scene, str]:
@@ -274,6 +292,7 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
             if any(s.stage == "track" and s.action == "run" for s in steps):
                 frames = early_frames(scene)
         out = check_target(out, force)
+        settle_start_up(scene.scene.kind)
         with atomic_h5(out, force) as f:
             summary = analyse_into(scene, f, progress=progress, steps=steps, previous=out if update else None,
                                    frames=frames, locate_threads=LOCATE_THREADS)

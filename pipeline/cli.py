@@ -13,6 +13,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse
+import gc
 import importlib
 import logging
 import sys
@@ -64,6 +65,12 @@ def setup_logging(args: argparse.Namespace) -> None:
 FAST_EXIT = {"run"}
 
 
+# Commands that start with the garbage collector off: a run's imports and numba's first kernel loads
+# make ~1e6 long-lived objects, and collecting among them cost ~0.1 s of its ~0.8 s start-up for
+# nothing.  :func:`pipeline.analysis.settle_start_up` freezes them and turns the collector back on.
+QUIET_START = {"run"}
+
+
 def exit_now(status: int) -> None:
     """Flush what was printed and logged, and end the process at once (no atexit, no teardown)."""
     logging.shutdown()
@@ -80,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     then ends with :func:`exit_now` (callers passing ``argv`` get the status back)."""
     own = argv is None
     argv = sys.argv[1:] if own else list(argv)
+    if own and command_of(argv) in QUIET_START:
+        gc.disable()
     status = run_command(argv)
     if own and command_of(argv) in FAST_EXIT:
         exit_now(status)

@@ -81,3 +81,30 @@ def test_threads_crop_each_window_to_the_window_before_it(frames):
         np.testing.assert_array_equal(y1, y2)
     full = locate_frame(stream[25], settings)
     assert full.y_px.min() < rows / 4 and one[25][2].min() > rows / 4  # the crop did cut the top
+
+
+def python(code: str) -> str:
+    """What a fresh interpreter prints running ``code`` (the start-up is per process)."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+
+
+def test_a_run_starts_with_the_collector_off_and_other_commands_do_not():
+    code = ("import gc, sys; import pipeline.cli as cli; seen = []; "
+            "cli.run_command = lambda argv: seen.append(gc.isenabled()) or 0; "
+            "cli.exit_now = lambda status: None; sys.argv = ['drumflow', '{}', 'x']; cli.main(); print(seen)")
+    assert python(code.format("run")) == "[False]"
+    assert python(code.format("render")) == "[True]"
+
+
+def test_settling_the_start_up_loads_the_kernels_and_turns_the_collector_on():
+    """Only the scene's own kernels and modules: a drum run never imports the slice's (scipy.special)."""
+    out = python("import gc, sys; gc.disable(); from pipeline.analysis import settle_start_up; "
+                 "settle_start_up('drum'); from pipeline.interfaces import turn_cubic_u8; "
+                 "print(gc.isenabled(), gc.get_freeze_count() > 10000, len(turn_cubic_u8.signatures), "
+                 "'pipeline.slice' in sys.modules, 'scipy.special' in sys.modules)")
+    assert out == "True True 1 False False"
+    assert python("import gc; from pipeline.analysis import settle_start_up; settle_start_up('drum'); "
+                  "print(gc.get_freeze_count())") == "0"  # the collector was on: nothing to settle
