@@ -227,7 +227,8 @@ def open_frames(path: str | Path) -> FrameSource:
     raise InputError(f"{path}: unsupported frame source (expected {expected})")
 
 
-AHEAD_BUDGET_MB = 128  # decoded frames held ahead of the analysis at most (~1.2 s of decoding)
+AHEAD_BUDGET_MB = 128  # decoded frames held ahead of the analysis at most (~1.2 s of decoding; a forked
+# decoder's parent may hold up to half as much again of frames it decoded itself)
 
 
 def frames_ahead(source: FrameSource, budget_mb: float = AHEAD_BUDGET_MB, least: int = 8) -> int:
@@ -348,12 +349,23 @@ class ForkedDecoder:
     slot, so at most ``slots`` frames are held.  Either side ending closes its pipes: the child
     stops at EOF, the parent reports a child that vanished.
 
+    The parent shares the decoding when it would wait: while the child's byte for the frame asked
+    for has not come, the parent decodes a frame itself, the last one not yet taken of the frames
+    it may hold (within ``slots`` of the one asked for, at most ``slots // 2`` of its own), at least
+    :data:`TAKE_MARGIN` beyond the frame the child is at (which the child publishes in the
+    mapping).  It marks the frame taken there first; the child sends ``N`` for a taken frame
+    instead of decoding it.  A child that read the mark a moment too early decodes the frame as
+    well: one decode wasted, the result the same.  A frame whose own read fails is read again when
+    its turn comes (the error is raised then, in order).
+
     Parameters
     ----------
     source : ImageDirectory (any reader whose ``get_frame`` is safe to call in a forked child)
     ahead : int
         Slots: frames decoded and not yet consumed, at most.
     """
+
+    TAKE_MARGIN = 4  # frames beyond the child's the parent may take (closer, the child may be at it)
 
     def __init__(self, source: FrameSource, ahead: int):
         import mmap
@@ -364,10 +376,16 @@ class ForkedDecoder:
         self._dtype = np.dtype(source.dtype)
         self._slots = max(1, min(int(ahead), self._n))
         self._frame_bytes = int(np.prod(self._shape)) * self._dtype.itemsize
-        self._slot0 = (self._n + 63) // 64 * 64  # the wanted mask (n bytes) first, then the slots
+        # the mapping: the frame the child is at (int64), the wanted and the taken masks (n bytes
+        # each), then the slots
+        mask = (self._n + 63) // 64 * 64
+        self._slot0 = 64 + 2 * mask
         self._mem = mmap.mmap(-1, self._slot0 + self._slots * self._frame_bytes)
-        self._want = np.frombuffer(self._mem, np.uint8, self._n)
+        self._child_at = np.frombuffer(self._mem, np.int64, 1)
+        self._want = np.frombuffer(self._mem, np.uint8, self._n, 64)
+        self._taken = np.frombuffer(self._mem, np.uint8, self._n, 64 + mask)
         self._want[:] = 1
+        self._own: dict[int, np.ndarray | None] = {}  # frames the parent decoded (None: its read failed)
         self._next = 0
         ready_r, ready_w = os.pipe()
         credit_r, credit_w = os.pipe()
@@ -404,7 +422,8 @@ class ForkedDecoder:
         for i in range(self._n):
             if i >= self._slots and not os.read(credit, 1):
                 return  # the parent closed: stop
-            if not self._want[i]:
+            self._child_at[0] = i
+            if not self._want[i] or self._taken[i]:
                 kind = b"N"
             else:
                 try:
@@ -431,20 +450,52 @@ class ForkedDecoder:
     def __iter__(self) -> "ForkedDecoder":
         return self
 
+    def _frame_to_take(self, i: int) -> int:
+        """The frame the parent would decode itself while it waits for frame ``i`` (-1: none): the
+        last wanted, untaken one of those it may hold, TAKE_MARGIN or more beyond the child's."""
+        if len(self._own) >= self._slots // 2:
+            return -1
+        lo = max(i + 1, int(self._child_at[0]) + self.TAKE_MARGIN)
+        hi = min(self._n, i + self._slots)
+        if hi <= lo:
+            return -1
+        free = np.flatnonzero(self._want[lo:hi] & (self._taken[lo:hi] ^ 1))
+        return lo + int(free[-1]) if free.size else -1
+
+    def _decode_while_waiting(self, i: int) -> None:
+        """Decode frames here (:meth:`_frame_to_take`) until the child's byte for frame ``i`` is in."""
+        import select
+
+        while not select.select([self._ready], [], [], 0)[0]:
+            j = self._frame_to_take(i)
+            if j < 0:
+                return
+            self._taken[j] = 1
+            try:
+                self._own[j] = self.source.get_frame(j)
+            except Exception:
+                self._own[j] = None  # read again in its turn, which raises the error there
+
     def __next__(self) -> np.ndarray | None:
         i = self._next
         if i >= self._n or self._pid is None:
             raise StopIteration
+        if i not in self._own:
+            self._decode_while_waiting(i)
         kind = os.read(self._ready, 1)  # waits for the child (the GIL released)
         if not kind:
             raise RuntimeError(f"{self.source.name(i)}: the decoding process ended unexpectedly")
         self._next += 1
+        own = self._own.pop(i, None)
         try:
             if not self._want[i]:
                 return None
+            if own is not None:
+                return own
             if kind == b"F":
                 return self._slot(i).copy()
-            return self.source.get_frame(i)  # "S": read here (raises the read's error); "N": wanted since
+            # "S": read here (raises the read's error); "N": wanted since, or taken and its read failed
+            return self.source.get_frame(i)
         finally:
             try:
                 os.write(self._credit, b"c")  # slot i % slots is free

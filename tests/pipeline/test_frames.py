@@ -205,6 +205,52 @@ def test_forked_decoder_raises_a_bad_frame_at_that_frame_and_returns_odd_ones_as
         os.waitpid(child, os.WNOHANG)
 
 
+class SlowInTheChild:
+    """An image directory whose reads take 20 ms in a forked child (a busy core): the parent, which
+    reads at once, then decodes frames itself while it waits."""
+
+    def __init__(self, src):
+        self.src, self.parent = src, os.getpid()
+        self.shape, self.dtype = src.shape, src.dtype
+
+    def __len__(self):
+        return len(self.src)
+
+    def name(self, i):
+        return self.src.name(i)
+
+    def get_frame(self, i):
+        if os.getpid() != self.parent:
+            import time
+
+            time.sleep(0.02)
+        return self.src.get_frame(i)
+
+
+def test_the_parent_decodes_frames_itself_while_it_waits_and_serves_all_in_order(tmp_path):
+    from pipeline.frames import ForkedDecoder
+
+    src = png_directory(tmp_path, 30)
+    with ForkedDecoder(SlowInTheChild(src), ahead=30) as frames:
+        got = [int(f[0, 0]) for f in frames]
+        taken = int(frames._taken.sum())
+    assert got == [3 * i for i in range(30)]
+    assert 5 <= taken <= 15  # frames the parent took: at most half the slots
+
+
+def test_a_bad_frame_the_parent_took_is_raised_in_its_turn(tmp_path):
+    from pipeline.frames import ForkedDecoder
+
+    src = png_directory(tmp_path, 12)
+    (tmp_path / "f011.png").write_bytes(b"\x89PNG garbage")  # the last frame: the first the parent takes
+    with ForkedDecoder(SlowInTheChild(src), ahead=12) as frames:
+        first = [int(next(frames)[0, 0]) for _ in range(11)]
+        assert frames._taken[11] == 1
+        with pytest.raises(InputError, match="f011.png.*not a readable image"):
+            next(frames)
+    assert first == [3 * i for i in range(11)]
+
+
 def test_forked_decoding_is_used_only_where_fork_is_safe(tmp_path):
     import subprocess
     import sys
