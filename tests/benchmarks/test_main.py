@@ -37,3 +37,19 @@ def test_pareto_front_marks_the_settings_no_other_beats():
             {"stage": "s", "setting": "check", "seconds": 0.1, "error_name": "e", "error": 0.0, "tradeoff": False}]
     front = {r["setting"]: r["pareto"] for r in mark_pareto(rows)}
     assert front == {"fast, rough": True, "slow, fine": True, "slow, rough": False, "check": None}
+
+
+def test_the_bench_compiles_the_packages_bytecode_first(tmp_path, monkeypatch):
+    """Whatever PYTHONDONTWRITEBYTECODE says: the timed runs load modules as a second run does."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    from benchmarks.core import compile_bytecode
+
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    source = Path(importlib.import_module("pipeline.frames").__file__)
+    cached = Path(importlib.util.cache_from_source(str(source)))
+    cached.unlink(missing_ok=True)
+    compile_bytecode()
+    assert cached.exists() and cached.stat().st_mtime >= source.stat().st_mtime
