@@ -538,22 +538,32 @@ def compare_turned(prev: np.ndarray, cur: np.ndarray, warps: list, box: tuple[in
     return changed(prev_w, c, threshold, kernel) | changed(cur_b, p, threshold, kernel)
 
 
-def compare_pieces(prev: np.ndarray, cur: np.ndarray, pieces: list, threshold, kernel, flags: np.ndarray) -> None:
+def pack_pieces(pieces: list) -> tuple[np.ndarray, np.ndarray] | None:
+    """The pieces (y0, y1, x0, x1, [forward, back]) as :func:`flag_turned_u8` takes them: boxes
+    (n, 4) int64 and maps (n, 2, 2, 3); None when a piece lacks its two maps or one turns too far
+    for the compiled bicubic (:data:`MAX_CUBIC_U8_SIN`).  A burst's pieces serve all its frames:
+    packed once, not per frame."""
+    if not pieces or not all(len(Ms) == 2 and all(abs(M[0, 1]) < MAX_CUBIC_U8_SIN for M in Ms) for *_, Ms in pieces):
+        return None
+    return np.array([p[:4] for p in pieces], np.int64), np.array([p[4] for p in pieces], np.float64)
+
+
+def compare_pieces(prev: np.ndarray, cur: np.ndarray, pieces: list, threshold, kernel, flags: np.ndarray,
+                   packed: tuple[np.ndarray, np.ndarray] | None = None) -> None:
     """OR into ``flags`` (uint8, the crop's shape) the flags of one comparison of frames i - k and i
     in every piece (y0, y1, x0, x1, warps) of the crop: :func:`compare_turned` on each.
 
     uint8 frames with a threshold table and no tolerance take one compiled call for all the pieces
-    (:func:`flag_turned_u8`; the work per piece is small enough for Python's per-call cost to count).
+    (:func:`flag_turned_u8`; the work per piece is small enough for Python's per-call cost to count),
+    given the pieces ``packed`` (:func:`pack_pieces`; packed here when not given).
     """
     if not pieces:
         return
-    fast = kernel is None and cur.dtype == np.uint8 and isinstance(threshold, np.ndarray) and all(
-        len(Ms) == 2 and all(abs(M[0, 1]) < MAX_CUBIC_U8_SIN for M in Ms) for *_, Ms in pieces)
-    if fast:
-        boxes = np.array([piece[:4] for piece in pieces], np.int64)
-        mats = np.array([piece[4] for piece in pieces], np.float64)
-        flag_turned_u8(prev, cur, boxes, mats, threshold, flags)
-        return
+    if kernel is None and cur.dtype == np.uint8 and isinstance(threshold, np.ndarray):
+        packed = packed if packed is not None else pack_pieces(pieces)
+        if packed is not None:
+            flag_turned_u8(prev, cur, packed[0], packed[1], threshold, flags)
+            return
     for y0, y1, x0, x1, Ms in pieces:
         flags[y0:y1, x0:x1] |= compare_turned(prev, cur, Ms, (x0, y0, x1, y1), threshold, kernel)
 
@@ -984,6 +994,7 @@ def extract_interfaces(src, geom: ViewGeometry, settings: ExtractSettings, *, be
         active = [j == 0 or b % s.lag_check_every == 1 % s.lag_check_every for j in range(len(lags))]
         pieces_of = [[(y0, y1, x0, x1, [shift_warp(M, x0, y0) for M in W]) for y0, y1, x0, x1 in rects]
                      if on else [] for rects, W, on in zip(rects_of, warps_of, active)]
+        packed_of = [pack_pieces(pieces) for pieces in pieces_of]
         for i in range(b * B, (b + 1) * B):
             cur = np.ascontiguousarray(src.get_frame(i)[r0:r1, c0:c1])
             if cur.dtype not in (np.uint8, np.uint16):
@@ -1005,7 +1016,7 @@ def extract_interfaces(src, geom: ViewGeometry, settings: ExtractSettings, *, be
                 for j, L in enumerate(lags):
                     if len(ring) < L:
                         continue
-                    compare_pieces(ring[-L], cur, pieces_of[j], threshold, kernel, flags[j])
+                    compare_pieces(ring[-L], cur, pieces_of[j], threshold, kernel, flags[j], packed_of[j])
             ring.append(cur)
         regions = [layer_region(f, v, closing) if pieces else None
                    for f, v, pieces in zip(flags, valid_of, pieces_of)]

@@ -284,7 +284,8 @@ def test_compiled_comparison_flags_what_the_cv2_comparison_flags(right3):
     """One comparison (frames 10 - k and 10) over band pieces: the compiled path (compare_pieces) gives
     exactly compare_turned's flags piece by piece, and the flags of cv2's bicubic warps on all but a
     few pixels (those within a grey level of the threshold)."""
-    from pipeline.interfaces import auto_lag, compare_pieces, compare_turned, noise_threshold, shift_warp
+    from pipeline.interfaces import (auto_lag, compare_pieces, compare_turned, noise_threshold, pack_pieces,
+                                     shift_warp)
     src, geom, _ = view_of(right3)
     k = auto_lag(geom)
     prev, cur = src.get_frame(10 - k), src.get_frame(10)
@@ -304,6 +305,11 @@ def test_compiled_comparison_flags_what_the_cv2_comparison_flags(right3):
                   for img, M in zip((prev, cur), Ms))
         ref[y0:y1, x0:x1] |= changed(pw, cur[y0:y1, x0:x1], table, None) | changed(cb, prev[y0:y1, x0:x1], table, None)
     np.testing.assert_array_equal(fast, each)
+    packed = np.zeros(cur.shape, np.uint8)  # the pieces packed once per burst: the same call
+    compare_pieces(prev, cur, pieces, table, None, packed, pack_pieces(pieces))
+    np.testing.assert_array_equal(packed, fast)
+    far = [(y0, y1, x0, x1, [np.array([[0.6, -0.8, 0.0], [0.8, 0.6, 0.0]])] * 2) for y0, y1, x0, x1, _ in pieces]
+    assert pack_pieces(far) is None and pack_pieces([]) is None  # turned too far: cv2's warps piece by piece
     assert ref.sum() > 500  # the layer's beads are flagged
     assert np.mean(fast != ref) < 0.002 and np.sum(fast != ref) < 0.02 * ref.sum()
 
