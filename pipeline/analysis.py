@@ -44,6 +44,13 @@ def frame_stream(source, progress: bool, desc: str, wanted=None):
 LOCATE_THREADS = 2  # threads locating the frames of a run (the machine's two cores)
 
 
+def locate_threads_for(frames) -> int:
+    """Threads to locate a run's frames in: one beside a forked decoder, which keeps the other core
+    busy (a second thread only added ~0.17 s of CPU to a 1000-frame run, at no gain in its wall
+    time), else :data:`LOCATE_THREADS`."""
+    return 1 if isinstance(frames, ForkedDecoder) else LOCATE_THREADS
+
+
 def run_settings(settings, locate_threads: int):
     """``settings`` (a :class:`pipeline.slice.SliceSettings`) with ``locate_threads``: how many threads
     :func:`pipeline.slice.locate_frames` locates the frames in (the results do not depend on it)."""
@@ -269,8 +276,8 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
     """Analyse ``scene`` and write ``out`` atomically; returns the printed summary.
 
     ``update``: reuse the stages of an existing ``out`` whose inputs and settings are unchanged
-    (the file is still rewritten atomically).  A slice scene's frames are decoded from the start, in
-    two threads, and located in :data:`LOCATE_THREADS`.
+    (the file is still rewritten atomically).  A scene's frames are decoded from the start
+    (:func:`early_frames`), and a slice's located in :func:`locate_threads_for` threads.
     """
     from .h5out import check_target
 
@@ -295,7 +302,7 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
         settle_start_up(scene.scene.kind)
         with atomic_h5(out, force) as f:
             summary = analyse_into(scene, f, progress=progress, steps=steps, previous=out if update else None,
-                                   frames=frames, locate_threads=LOCATE_THREADS)
+                                   frames=frames, locate_threads=locate_threads_for(frames))
     finally:
         if frames is not None:
             frames.close()

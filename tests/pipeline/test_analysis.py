@@ -108,3 +108,19 @@ def test_settling_the_start_up_loads_the_kernels_and_turns_the_collector_on():
     assert out == "True True 1 False False"
     assert python("import gc; from pipeline.analysis import settle_start_up; settle_start_up('drum'); "
                   "print(gc.get_freeze_count())") == "0"  # the collector was on: nothing to settle
+
+
+def test_a_run_beside_a_forked_decoder_locates_in_one_thread(tmp_path):
+    """The child decodes on the other core: a second locating thread would only add CPU."""
+    import cv2
+
+    from pipeline.analysis import locate_threads_for
+    from pipeline.frames import ForkedDecoder, Prefetcher, open_frames
+
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"f{i}.png"), np.full((6, 8), i, np.uint8))
+    with ForkedDecoder(open_frames(tmp_path), ahead=3) as forked:
+        assert locate_threads_for(forked) == 1
+    with Prefetcher(open_frames(tmp_path)) as threads:
+        assert locate_threads_for(threads) == LOCATE_THREADS == 2
+    assert locate_threads_for(None) == 2
