@@ -65,10 +65,14 @@ def atomic_h5(path: str | Path, force: bool = False) -> Iterator[h5py.File]:
             yield f
 
 
-def write(group: h5py.Group, name: str, data, units: str, **attrs) -> h5py.Dataset:
-    """Write a dataset with its ``units`` attribute (``"1"`` for counts and indices)."""
+def write(group: h5py.Group, name: str, data, units: str, compress: bool = True, **attrs) -> h5py.Dataset:
+    """Write a dataset with its ``units`` attribute (``"1"`` for counts and indices).
+
+    Datasets of more than 4096 values are gzip (level 1) + shuffle compressed unless ``compress`` is
+    False: for per-track measurements (float64 whose low bits are noise) that gains ~10 % of the
+    size for ~7 ms per 40 000 values."""
     arr = np.asarray(data)
-    kw = {"compression": "gzip", "compression_opts": 1, "shuffle": True} if arr.size > 4096 else {}
+    kw = {"compression": "gzip", "compression_opts": 1, "shuffle": True} if compress and arr.size > 4096 else {}
     ds = group.create_dataset(name, data=arr, **kw)
     ds.attrs["units"] = units
     for k, v in attrs.items():

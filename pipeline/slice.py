@@ -436,8 +436,8 @@ def write_slice(f, result: SliceResult, settings: SliceSettings) -> list[str]:
     wgrp = g.create_group("windows")
     units = {"x_px": "px", "y_px": "px", "vx_px": "px/frame", "vy_px": "px/frame", "length": "1", "t_frame": "1",
              "z_mm": "mm", "vx_mm_per_s": "mm/s", "vz_mm_per_s": "mm/s"}
-    for name, arr in result.windows.items():
-        write(wgrp, name, arr, units[name])
+    for name, arr in result.windows.items():  # the measured floats stored raw: gzip shrinks them ~10 %
+        write(wgrp, name, arr, units[name], compress=arr.dtype.kind != "f" or name == "t_frame")
     return ["slice"]
 
 

@@ -53,3 +53,15 @@ def test_atomic_output_is_refused_without_force_and_left_out_on_failure(tmp_path
     with h5py.File(out) as f:
         assert list(f) == ["a"] and f["a"].attrs["units"] == "1"
     assert [p.name for p in tmp_path.iterdir()] == ["o.h5"]
+
+
+def test_write_compresses_large_datasets_unless_told_not_to(tmp_path):
+    rng = np.random.default_rng(0)
+    with h5py.File(tmp_path / "w.h5", "w") as f:
+        counts = write(f, "counts", np.arange(10000) // 100, "1")
+        noise = write(f, "noise", rng.normal(size=10000), "px", compress=False)
+        small = write(f, "small", np.arange(100), "1")
+        assert counts.compression == "gzip" and counts.shuffle and counts.id.get_storage_size() < 4000
+        assert noise.compression is None and small.compression is None
+        np.testing.assert_array_equal(noise[...], f["noise"][...])
+        assert noise.attrs["units"] == "px"
