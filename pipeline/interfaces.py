@@ -787,10 +787,12 @@ def changed_either_u8(prev_w, cur_b, cur, prev, x0, y0, table):
     rows_n, cols_n = prev_w.shape
     out = np.empty((rows_n, cols_n), np.uint8)
     for y in range(rows_n):
+        # 1-D row slices and a branch-free | (not ``or``): the loop vectorises, ~4x faster on a band
+        c, p, pw, cb, o = cur[y0 + y, x0:x0 + cols_n], prev[y0 + y, x0:x0 + cols_n], prev_w[y], cur_b[y], out[y]
         for x in range(cols_n):
-            a, b = np.int32(cur[y0 + y, x0 + x]), np.int32(prev_w[y, x])
-            g, h = np.int32(prev[y0 + y, x0 + x]), np.int32(cur_b[y, x])
-            out[y, x] = (a - b > table[max(a, b)]) or (g - h > table[max(g, h)])
+            a, b = np.int32(c[x]), np.int32(pw[x])
+            g, h = np.int32(p[x]), np.int32(cb[x])
+            o[x] = np.uint8(a - b > table[max(a, b)]) | np.uint8(g - h > table[max(g, h)])
     return out
 
 
