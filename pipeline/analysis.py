@@ -182,10 +182,11 @@ def warm_up(kinds: set[str]) -> None:
         drum_warm_up()
 
 
-def settle_start_up(kind: str) -> None:
+def settle_start_up(kind: str | None) -> None:
     """End a quiet start-up: load the compiled kernels of a ``kind`` ("slice" or "drum") scene
-    (:func:`warm_up`), then freeze every object made so far out of the garbage collector's sight
-    (``gc.freeze``) and turn the collector on.  Nothing to do when the collector is on.
+    (:func:`warm_up`; None: a run that reads no frames needs none), then freeze every object made
+    so far out of the garbage collector's sight (``gc.freeze``) and turn the collector on.
+    Nothing to do when the collector is on.
 
     ``drumflow run`` starts with the collector off (:data:`pipeline.cli.QUIET_START`): the imports
     and numba's first kernel load make ~1e6 objects that live as long as the process, and the
@@ -194,7 +195,7 @@ def settle_start_up(kind: str) -> None:
     """
     if gc.isenabled():
         return
-    warm_up({kind})
+    warm_up({kind} if kind else set())
     gc.freeze()
     gc.enable()
 
@@ -289,7 +290,7 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
     frames = None if update else early_frames(scene)
     try:
         from .h5out import atomic_h5
-        from .plan import plan
+        from .plan import FRAME_STAGES, plan
 
         steps = plan(scene, out, update)
         if update:
@@ -299,7 +300,9 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
             if any(s.stage == "track" and s.action == "run" for s in steps):
                 frames = early_frames(scene)
         out = check_target(out, force)
-        settle_start_up(scene.scene.kind)
+        # kernels only for the stages that read frames: an --update of the fits loads none (~0.3 s)
+        reads_frames = any(s.action == "run" and s.stage in FRAME_STAGES for s in steps)
+        settle_start_up(scene.scene.kind if reads_frames else None)
         with atomic_h5(out, force) as f:
             summary = analyse_into(scene, f, progress=progress, steps=steps, previous=out if update else None,
                                    frames=frames, locate_threads=locate_threads_for(frames))

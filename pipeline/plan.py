@@ -19,6 +19,7 @@ from .scene import Scene
 
 SLICE_STAGES = ("track", "profile", "fit")
 DRUM_STAGES = ("interfaces", "curvilinear", "closures")
+FRAME_STAGES = (SLICE_STAGES[0], DRUM_STAGES[0])  # the stages that read the frames (and need the kernels)
 
 
 @dataclass(frozen=True)

@@ -108,6 +108,10 @@ def test_settling_the_start_up_loads_the_kernels_and_turns_the_collector_on():
     assert out == "True True 1 False False"
     assert python("import gc; from pipeline.analysis import settle_start_up; settle_start_up('drum'); "
                   "print(gc.get_freeze_count())") == "0"  # the collector was on: nothing to settle
+    out = python("import gc, sys; gc.disable(); from pipeline.analysis import settle_start_up; "
+                 "settle_start_up(None); print(gc.isenabled(), 'pipeline.slice' in sys.modules, "
+                 "'pipeline.interfaces' in sys.modules)")
+    assert out == "True False False"  # a run reading no frames (an --update of the fits) loads no kernel
 
 
 def test_a_run_beside_a_forked_decoder_locates_in_one_thread(tmp_path):
