@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import os
 import re
+import select
 from pathlib import Path
 from typing import Iterator, Protocol
 
@@ -464,8 +465,6 @@ class ForkedDecoder:
 
     def _decode_while_waiting(self, i: int) -> None:
         """Decode frames here (:meth:`_frame_to_take`) until the child's byte for frame ``i`` is in."""
-        import select
-
         while not select.select([self._ready], [], [], 0)[0]:
             j = self._frame_to_take(i)
             if j < 0:
