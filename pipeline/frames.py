@@ -351,10 +351,11 @@ class ForkedDecoder:
     stops at EOF, the parent reports a child that vanished.
 
     The parent shares the decoding when it would wait: while the child's byte for the frame asked
-    for has not come, the parent decodes a frame itself, the last one not yet taken of the frames
-    it may hold (within ``slots`` of the one asked for, at most ``slots // 2`` of its own), at least
+    for has not come, the parent decodes a frame itself, the first one not yet taken at least
     :data:`TAKE_MARGIN` beyond the frame the child is at (which the child publishes in the
-    mapping).  It marks the frame taken there first; the child sends ``N`` for a taken frame
+    mapping), within ``slots`` of the one asked for and with at most ``slots // 2`` of its own.
+    (The first, not the last: the two then move through the movie together and finish decoding at
+    once, instead of the parent being left with its own frames at the end to analyse alone.)  It marks the frame taken there first; the child sends ``N`` for a taken frame
     instead of decoding it.  A child that read the mark a moment too early decodes the frame as
     well: one decode wasted, the result the same.  A frame whose own read fails is read again when
     its turn comes (the error is raised then, in order).
@@ -453,7 +454,7 @@ class ForkedDecoder:
 
     def _frame_to_take(self, i: int) -> int:
         """The frame the parent would decode itself while it waits for frame ``i`` (-1: none): the
-        last wanted, untaken one of those it may hold, TAKE_MARGIN or more beyond the child's."""
+        first wanted, untaken one of those it may hold, TAKE_MARGIN or more beyond the child's."""
         if len(self._own) >= self._slots // 2:
             return -1
         lo = max(i + 1, int(self._child_at[0]) + self.TAKE_MARGIN)
@@ -461,7 +462,7 @@ class ForkedDecoder:
         if hi <= lo:
             return -1
         free = np.flatnonzero(self._want[lo:hi] & (self._taken[lo:hi] ^ 1))
-        return lo + int(free[-1]) if free.size else -1
+        return lo + int(free[0]) if free.size else -1
 
     def _decode_while_waiting(self, i: int) -> None:
         """Decode frames here (:meth:`_frame_to_take`) until the child's byte for frame ``i`` is in."""

@@ -231,24 +231,29 @@ def test_the_parent_decodes_frames_itself_while_it_waits_and_serves_all_in_order
     from pipeline.frames import ForkedDecoder
 
     src = png_directory(tmp_path, 30)
+    got, held = [], 0
     with ForkedDecoder(SlowInTheChild(src), ahead=30) as frames:
-        got = [int(f[0, 0]) for f in frames]
+        for f in frames:
+            got.append(int(f[0, 0]))
+            held = max(held, len(frames._own))
         taken = int(frames._taken.sum())
     assert got == [3 * i for i in range(30)]
-    assert 5 <= taken <= 15  # frames the parent took: at most half the slots
+    assert taken >= 5  # the parent decoded some frames itself ...
+    assert held <= 15  # ... holding at most half the slots of its own at a time
 
 
 def test_a_bad_frame_the_parent_took_is_raised_in_its_turn(tmp_path):
     from pipeline.frames import ForkedDecoder
 
     src = png_directory(tmp_path, 12)
-    (tmp_path / "f011.png").write_bytes(b"\x89PNG garbage")  # the last frame: the first the parent takes
+    bad = ForkedDecoder.TAKE_MARGIN  # the first frame the parent takes (the child is at frame 0)
+    (tmp_path / f"f{bad:03d}.png").write_bytes(b"\x89PNG garbage")
     with ForkedDecoder(SlowInTheChild(src), ahead=12) as frames:
-        first = [int(next(frames)[0, 0]) for _ in range(11)]
-        assert frames._taken[11] == 1
-        with pytest.raises(InputError, match="f011.png.*not a readable image"):
+        first = [int(next(frames)[0, 0]) for _ in range(bad)]
+        assert frames._taken[bad] == 1
+        with pytest.raises(InputError, match=f"f{bad:03d}.png.*not a readable image"):
             next(frames)
-    assert first == [3 * i for i in range(11)]
+    assert first == [3 * i for i in range(bad)]
 
 
 def test_forked_decoding_is_used_only_where_fork_is_safe(tmp_path):
