@@ -31,7 +31,8 @@ from .errors import ConfigError, InputError
 from .frames import ReadAhead, open_frames
 from .h5out import write
 from .interfaces import ExtractSettings, Profiles, ViewGeometry, check_axis, extract_interfaces, \
-    extrapolate_lag, find_axis, fit_lag_bias, frame_stats, lag_bias_rms_mm, restore_highlight_offset, stitch
+    extrapolate_lag, find_axis, fit_lag_bias, frame_stats, frames_used, lag_bias_rms_mm, \
+    restore_highlight_offset, stitch
 from .scene import Scene, scene_views
 
 log = logging.getLogger("drumflow")
@@ -158,6 +159,8 @@ def analyse_view(path: Path, centre_px, label: str, scene: Scene, omega_rpm: flo
     # the bursts read frames in order: decode them ahead, on two threads (decoding is most of the work)
     source = frames.source if frames is not None else open_frames(path)  # opened once (it decodes frame 0)
     settings = settings_of(scene)
+    if frames is not None:  # the frames after the last burst are not decoded
+        frames.set_wanted(np.arange(len(source)) < frames_used(len(source), settings))
     # the first burst is read twice (the axis check, then the pass): kept, not decoded again
     src = ReadAhead(source, ahead=12, workers=2, stream=frames, replay=settings.burst_frames)
     px = scene.scene.pixel_size_mm

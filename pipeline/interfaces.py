@@ -44,9 +44,9 @@ from collections import deque
 from dataclasses import dataclass
 
 import cv2
-import numba
 import numpy as np
 
+from .aot import load as load_compiled
 from .errors import InputError
 
 log = logging.getLogger("drumflow")
@@ -54,9 +54,7 @@ log = logging.getLogger("drumflow")
 RPM = 2.0 * math.pi / 60.0
 # bicubic: bilinear interpolation blunts the highlights enough for the still bed to be flagged
 INTERPOLATION = cv2.INTER_CUBIC
-CUBIC_A = -0.75  # the Keys cubic's parameter, as cv2.INTER_CUBIC's
 MAX_CUBIC_U8_SIN = 0.7  # the compiled bicubic (:func:`turn_cubic_u8`) takes turns with |sin| below this
-TURN_DRIFT_PX = 1.0 / 64.0  # :func:`turn`'s largest sample position error (cv2 quantises to 1/32 px)
 Q25_ABS_NORMAL = 0.31864  # first quartile of |N(0, 1)|: sigma from the quietest quarter of a bin
 HIGHLIGHT_QUANTILE = 50.0  # the median isolated highlight
 MAX_RIM_RMS_PX = 1.0  # a rim edge fits its circle to better than this (a clean step fits to ~0.2 px)
@@ -538,6 +536,28 @@ def compare_turned(prev: np.ndarray, cur: np.ndarray, warps: list, box: tuple[in
     return changed(prev_w, c, threshold, kernel) | changed(cur_b, p, threshold, kernel)
 
 
+def kernels():
+    """The compiled kernels of this stage (:mod:`pipeline.drumkernels`): ahead of time where they can be
+    built (:func:`pipeline.aot.load`; no numba in the process), else numba's JIT."""
+    return load_compiled("pipeline.drumkernels")
+
+
+def turn_cubic_u8(src: np.ndarray, M: np.ndarray, width: int, height: int) -> np.ndarray:
+    """uint8 ``src`` (rows, cols) moved by the affine map M (2x3, source to output) onto (height, width):
+    bicubic (Keys, a = -0.75), the border replicated; turns of less than 45 deg
+    (:func:`pipeline.drumkernels.turn_cubic_u8`)."""
+    c = np.ascontiguousarray
+    return kernels().turn_cubic_u8(c(src), c(M, dtype=np.float64), int(width), int(height))
+
+
+def flag_turned_u8(prev, cur, boxes, mats, table, flags) -> None:
+    """:func:`compare_pieces` in one compiled call (:func:`pipeline.drumkernels.flag_turned_u8`):
+    ``boxes`` (n, 4) int64, ``mats`` (n, 2, 2, 3) float64, ``table`` uint8 (256,), ``flags`` uint8
+    C-ordered (written in place)."""
+    c = np.ascontiguousarray
+    kernels().flag_turned_u8(c(prev), c(cur), c(boxes, dtype=np.int64), c(mats, dtype=np.float64), c(table), flags)
+
+
 def pack_pieces(pieces: list) -> tuple[np.ndarray, np.ndarray] | None:
     """The pieces (y0, y1, x0, x1, [forward, back]) as :func:`flag_turned_u8` takes them: boxes
     (n, 4) int64 and maps (n, 2, 2, 3); None when a piece lacks its two maps or one turns too far
@@ -562,23 +582,10 @@ def compare_pieces(prev: np.ndarray, cur: np.ndarray, pieces: list, threshold, k
     if kernel is None and cur.dtype == np.uint8 and isinstance(threshold, np.ndarray):
         packed = packed if packed is not None else pack_pieces(pieces)
         if packed is not None:
-            flag_turned_u8(prev, cur, packed[0], packed[1], threshold, flags)
+            kernels().flag_turned_u8(prev, cur, packed[0], packed[1], threshold, flags)
             return
     for y0, y1, x0, x1, Ms in pieces:
         flags[y0:y1, x0:x1] |= compare_turned(prev, cur, Ms, (x0, y0, x1, y1), threshold, kernel)
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def flag_turned_u8(prev, cur, boxes, mats, table, flags):
-    """:func:`compare_pieces` compiled: for each box (y0, y1, x0, x1) of ``boxes`` (n, 4), frame i - k
-    (``prev``) turned by mats[b, 0] and frame i (``cur``) by mats[b, 1] (2x3 maps shifted to the
-    box), flagged as :func:`changed_either_u8` and OR-ed into ``flags``."""
-    for n in range(boxes.shape[0]):
-        y0, y1, x0, x1 = boxes[n, 0], boxes[n, 1], boxes[n, 2], boxes[n, 3]
-        prev_w = turn_cubic_u8(prev, mats[n, 0], x1 - x0, y1 - y0)
-        cur_b = turn_cubic_u8(cur, mats[n, 1], x1 - x0, y1 - y0)
-        f = changed_either_u8(prev_w, cur_b, cur, prev, x0, y0, table)
-        flags[y0:y1, x0:x1] |= f
 
 
 def turn(img: np.ndarray, M: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -592,118 +599,6 @@ def turn(img: np.ndarray, M: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     if img.dtype == np.uint8 and abs(M[0, 1]) < MAX_CUBIC_U8_SIN and img.flags.c_contiguous:
         return turn_cubic_u8(img, M, size[0], size[1])
     return cv2.warpAffine(img, M, size, flags=INTERPOLATION, borderMode=cv2.BORDER_REPLICATE)
-
-
-@numba.njit(inline="always")
-def _cubic_weights(t):
-    """The four Keys cubic weights (a = CUBIC_A) of the taps at -1, 0, 1, 2 for a sample at 0 <= t < 1."""
-    a = CUBIC_A
-    s = 1.0 - t
-    w1 = ((a + 2.0) * t - (a + 3.0)) * t * t + 1.0
-    w2 = ((a + 2.0) * s - (a + 3.0)) * s * s + 1.0
-    t1 = t + 1.0
-    w0 = ((a * t1 - 5.0 * a) * t1 + 8.0 * a) * t1 - 4.0 * a
-    return np.float32(w0), np.float32(w1), np.float32(w2), np.float32(1.0 - w0 - w1 - w2)
-
-
-@numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
-def _row_taps(row, out, xs, xe, off, w0, w1, w2, w3):
-    """out[x] = sum_i w_i row[x + off - 1 + i] for xs <= x < xe, every tap inside the row (slices:
-    numba vectorises the loop only without negative-index checks)."""
-    r = row[xs + off - 1:xe + off + 2]
-    o = out[xs:xe]
-    for x in range(xe - xs):
-        o[x] = w0 * np.float32(r[x]) + w1 * np.float32(r[x + 1]) + w2 * np.float32(r[x + 2]) + w3 * np.float32(r[x + 3])
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _row_taps_clamped(row, out, xs, xe, off, w0, w1, w2, w3):
-    """:func:`_row_taps` with the taps clamped to the row (the border replicated)."""
-    n = row.size - 1
-    for x in range(xs, xe):
-        i = x + off
-        out[x] = (w0 * np.float32(row[min(max(i - 1, 0), n)]) + w1 * np.float32(row[min(max(i, 0), n)])
-                  + w2 * np.float32(row[min(max(i + 1, 0), n)]) + w3 * np.float32(row[min(max(i + 2, 0), n)]))
-
-
-@numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
-def _column_taps(t, e0, e1, e2, e3, out):
-    """out[y, x] = sum_i e_i[x] t[y + i, x], rounded and saturated to uint8."""
-    for y in range(out.shape[0]):
-        a0, a1, a2, a3, o = t[y], t[y + 1], t[y + 2], t[y + 3], out[y]
-        for x in range(o.size):
-            val = e0[x] * a0[x] + e1[x] * a1[x] + e2[x] * a2[x] + e3[x] * a3[x]
-            o[x] = np.uint8(min(max(val + np.float32(0.5), np.float32(0.0)), np.float32(255.0)))
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def turn_cubic_u8(src, M, width, height):
-    """uint8 ``src`` moved by the affine map M (2x3, source to output) onto (height, width): bicubic.
-
-    Scheme: output pixel (x, y) samples src at (u, v) = M^-1 (x, y) with the Keys cubic (a = -0.75,
-    third order; cv2.INTER_CUBIC's kernel), the border replicated.  The 2-D kernel is applied as
-    two 1-D passes (Catmull-Smith): along each source row j at the column where the output column
-    x meets that row, then down each output column at v.  (Along the tilted output column rather
-    than at one u for all four rows: the same order, exact for the map.)  For a near-rigid map the
-    sample step along a row is constant and ~1 px, so runs of pixels share their weights and the
-    taps are contiguous (vectorised loops): the weights are taken at the middle of runs short
-    enough that no sample moves by more than TURN_DRIFT_PX.  Needs |M[0, 1]| < M[1, 1] (turns of
-    less than 45 deg).
-    """
-    rows_n, cols_n = src.shape
-    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]  # the inverse map, (u, v) = (a x + b y + c, d x + e y + f)
-    a, b, d, e = M[1, 1] / det, -M[0, 1] / det, -M[1, 0] / det, M[0, 0] / det
-    c = -(a * M[0, 2] + b * M[1, 2])
-    f = -(d * M[0, 2] + e * M[1, 2])
-    xl, yl = width - 1, height - 1
-    lo = min(f, d * xl + f, e * yl + f, d * xl + e * yl + f)
-    hi = max(f, d * xl + f, e * yl + f, d * xl + e * yl + f)
-    j0 = int(math.floor(lo)) - 2  # the source rows the output needs, with the taps and a margin
-    tmp = np.empty((int(math.floor(hi)) + 4 - j0, width), np.float32)
-    # pass 1: on source row j, output column x meets it at u = du x + b (j - f) / e + c
-    du = a - b * d / e
-    seg = width if abs(du - 1.0) * width < TURN_DRIFT_PX else max(1, int(TURN_DRIFT_PX / abs(du - 1.0)))
-    for jj in range(tmp.shape[0]):
-        j = j0 + jj
-        row = src[min(max(j, 0), rows_n - 1)]
-        u0 = b * (j - f) / e + c
-        for xs in range(0, width, seg):
-            xe = min(xs + seg, width)
-            xm = (xs + xe - 1) // 2
-            um = u0 + du * xm
-            fu = math.floor(um)
-            w0, w1, w2, w3 = _cubic_weights(um - fu)
-            off = int(fu) - xm  # tap 0 of pixel x is column x + off
-            i0 = min(max(xs, 1 - off), xe)  # [i0, i1): all four taps inside the row
-            i1 = max(min(xe, cols_n - 2 - off), i0)
-            _row_taps_clamped(row, tmp[jj], xs, i0, off, w0, w1, w2, w3)
-            _row_taps(row, tmp[jj], i0, i1, off, w0, w1, w2, w3)
-            _row_taps_clamped(row, tmp[jj], i1, xe, off, w0, w1, w2, w3)
-    # pass 2: down output column x at v = d x + e y + f, e ~ 1: blocks of rows share the weights
-    out = np.empty((height, width), np.uint8)
-    ew = np.empty((4, width), np.float32)
-    kk = np.empty(width, np.int64)
-    starts = np.empty(width + 1, np.int64)
-    blk = height if abs(e - 1.0) * height < TURN_DRIFT_PX else max(1, int(TURN_DRIFT_PX / abs(e - 1.0)))
-    for ys in range(0, height, blk):
-        ye = min(ys + blk, height)
-        ym = (ys + ye - 1) // 2
-        n_runs = 0
-        for x in range(width):
-            v = d * x + e * ym + f
-            fv = math.floor(v)
-            ew[0, x], ew[1, x], ew[2, x], ew[3, x] = _cubic_weights(v - fv)
-            kk[x] = int(fv) - 1 - j0 - ym  # tmp row of tap 0 at output row y: kk[x] + y
-            if x == 0 or kk[x] != kk[x - 1]:  # runs of columns with the same tap rows
-                starts[n_runs] = x
-                n_runs += 1
-        starts[n_runs] = width
-        for r in range(n_runs):
-            xs, xe = starts[r], starts[r + 1]
-            k = kk[xs]
-            _column_taps(tmp[k + ys:k + ye + 3, xs:xe], ew[0, xs:xe], ew[1, xs:xe], ew[2, xs:xe], ew[3, xs:xe],
-                         out[ys:ye, xs:xe])
-    return out
 
 
 def band_rects(region: np.ndarray, margin_px: float, strip: int = 32) -> list[tuple[int, int, int, int]]:
@@ -777,23 +672,17 @@ def changed(prev_w: np.ndarray, cur: np.ndarray, threshold, kernel: np.ndarray |
     return (d > threshold).astype(np.uint8)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
 def changed_either_u8(prev_w, cur_b, cur, prev, x0, y0, table):
     """``changed(prev_w, c, table, None) | changed(cur_b, p, table, None)`` in one pass (the same flags,
     uint8 0/1), c and p the box of ``cur`` and ``prev`` (whole uint8 frames) at column x0, row y0 that
     ``prev_w`` and ``cur_b`` (the turned frames, shape of the box) cover; ``table``: the uint8
     threshold per grey level (:func:`noise_threshold`).  (Whole frames and an offset: one compiled
     signature for every box.)"""
-    rows_n, cols_n = prev_w.shape
-    out = np.empty((rows_n, cols_n), np.uint8)
-    for y in range(rows_n):
-        # 1-D row slices and a branch-free | (not ``or``): the loop vectorises, ~4x faster on a band
-        c, p, pw, cb, o = cur[y0 + y, x0:x0 + cols_n], prev[y0 + y, x0:x0 + cols_n], prev_w[y], cur_b[y], out[y]
-        for x in range(cols_n):
-            a, b = np.int32(c[x]), np.int32(pw[x])
-            g, h = np.int32(p[x]), np.int32(cb[x])
-            o[x] = np.uint8(a - b > table[max(a, b)]) | np.uint8(g - h > table[max(g, h)])
-    return out
+    k = kernels()
+    c = np.ascontiguousarray
+    flags = np.zeros(cur.shape, np.uint8)
+    k.or_changed_either_u8(c(prev_w), c(cur_b), c(cur), c(prev), int(x0), int(y0), k.flag_below(c(table)), flags)
+    return flags[y0:y0 + prev_w.shape[0], x0:x0 + prev_w.shape[1]]
 
 
 def noise_threshold(prev_w: np.ndarray, cur: np.ndarray, valid: np.ndarray, k: float = 6.0):
@@ -918,6 +807,12 @@ def crop_box(valid: np.ndarray) -> tuple[int, int, int, int]:
 # the stage
 
 
+def frames_used(n_frames: int, settings: ExtractSettings) -> int:
+    """How many of a movie's first frames the extraction reads: its whole bursts, at most
+    ``settings.bursts`` of them (the frames after are never decoded)."""
+    return min(settings.bursts, n_frames // settings.burst_frames) * settings.burst_frames
+
+
 def extract_interfaces(src, geom: ViewGeometry, settings: ExtractSettings, *, bead_px: float,
                        where: str = "", progress: bool = False) -> Profiles:
     """H(X) and S(X) of one view, averaged over bursts.
@@ -944,7 +839,7 @@ def extract_interfaces(src, geom: ViewGeometry, settings: ExtractSettings, *, be
     k = s.lag_frames if s.lag_frames > 0 else auto_lag(geom)
     if k >= B:
         raise InputError(f"{where}: interfaces.lag_frames = {k} must be smaller than interfaces.burst_frames = {B}")
-    n_bursts = min(s.bursts, len(src) // B)
+    n_bursts = frames_used(len(src), s) // B
     if n_bursts < 1:
         raise InputError(f"{where}: {len(src)} frames, fewer than one burst of {B} (interfaces.burst_frames)")
     shape = src.shape

@@ -35,9 +35,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
-import numba
 import numpy as np
 
+from .aot import load as load_compiled
 from .binarise import band_pass, disc
 
 _CROSS = np.ones((3, 3), np.uint8)
@@ -136,49 +136,10 @@ def grey_centres(labels: np.ndarray, signal: np.ndarray, n: int) -> tuple[np.nda
     return np.stack([sx / safe, sy / safe], 1), m
 
 
-@numba.njit(cache=True, nogil=True)
-def _gauss_refine(signal, x, y, sigma, half, iters):
-    rows, cols = signal.shape
-    n = x.size
-    out = np.empty((n, 2))
-    gx = np.empty(2 * half + 1)
-    gy = np.empty(2 * half + 1)
-    inv = 1.0 / (2.0 * sigma * sigma)
-    for i in range(n):
-        xc, yc = x[i], y[i]
-        for _ in range(iters):
-            c0 = int(np.floor(xc + 0.5)) - half
-            r0 = int(np.floor(yc + 0.5)) - half
-            # the window is clipped to the frame: beyond a kept blob the signal is ~0 anyway
-            jc0, jc1 = max(0, -c0), min(2 * half, cols - 1 - c0)
-            jr0, jr1 = max(0, -r0), min(2 * half, rows - 1 - r0)
-            if jc1 < jc0 or jr1 < jr0:
-                break
-            for j in range(2 * half + 1):
-                gx[j] = np.exp(-((c0 + j - xc) ** 2) * inv)
-                gy[j] = np.exp(-((r0 + j - yc) ** 2) * inv)
-            m = 0.0
-            mx = 0.0
-            my = 0.0
-            for jr in range(jr0, jr1 + 1):
-                for jc in range(jc0, jc1 + 1):
-                    w = signal[r0 + jr, c0 + jc] * gx[jc] * gy[jr]
-                    m += w
-                    mx += w * (jc + c0)
-                    my += w * (jr + r0)
-            if m <= 0:
-                break
-            # the Gaussian-weighted centre of a Gaussian spot moves half-way to the true centre
-            # when the window matches the spot: step twice as far (converges for any near match)
-            dx = min(max(2.0 * (mx / m - xc), -1.0), 1.0)
-            dy = min(max(2.0 * (my / m - yc), -1.0), 1.0)
-            xc += dx
-            yc += dy
-            if abs(dx) < 1e-4 and abs(dy) < 1e-4:
-                break
-        out[i, 0] = xc
-        out[i, 1] = yc
-    return out
+def kernels():
+    """The compiled kernels of the Gaussian and disc estimators (in :mod:`pipeline.locatekernels`):
+    ahead of time where they can be built (:func:`pipeline.aot.load`), else numba's JIT."""
+    return load_compiled("pipeline.locatekernels")
 
 
 def gaussian_centres(signal: np.ndarray, start: np.ndarray, size_px: float, iters: int = 8) -> np.ndarray:
@@ -201,7 +162,7 @@ def gaussian_centres(signal: np.ndarray, start: np.ndarray, size_px: float, iter
     """
     sigma = max(size_px / 3.7, 0.6)
     half = int(np.ceil(3 * sigma))
-    return _gauss_refine(np.ascontiguousarray(signal, np.float32), np.ascontiguousarray(start[:, 0], np.float64),
+    return kernels().gauss_refine(np.ascontiguousarray(signal, np.float32), np.ascontiguousarray(start[:, 0], np.float64),
                          np.ascontiguousarray(start[:, 1], np.float64), float(sigma), half, iters)
 
 
@@ -213,62 +174,6 @@ def trackpy_centres(signal: np.ndarray, start: np.ndarray, size_px: float) -> np
     coords = start[:, ::-1].copy()  # trackpy wants (row, col)
     out = refine_com(signal, signal, radius, coords)
     return out[["x", "y"]].to_numpy()
-
-
-@numba.njit(cache=True, nogil=True)
-def _disc_refine(signal, x, y, radius, iters, tol):
-    rows, cols = signal.shape
-    n = x.size
-    out = np.empty((n, 2))
-    mass = np.zeros(n)
-    valid = np.zeros(n, np.bool_)
-    for i in range(n):
-        xc, yc = x[i], y[i]
-        m = 0.0
-        last = np.inf
-        for _ in range(iters):
-            # pixels of positive weight lie strictly within `radius` of the centre
-            c0 = int(np.floor(xc - radius)) + 1
-            c1 = int(np.ceil(xc + radius)) - 1
-            r0 = int(np.floor(yc - radius)) + 1
-            r1 = int(np.ceil(yc + radius)) - 1
-            if c0 < 0 or r0 < 0 or c1 >= cols or r1 >= rows:
-                m = 0.0  # the window leaves the frame: a cut bead
-                break
-            m = 0.0
-            mx = 0.0
-            my = 0.0
-            for r in range(r0, r1 + 1):
-                for c in range(c0, c1 + 1):
-                    s = signal[r, c]
-                    if s <= 0:
-                        continue
-                    w = radius - np.sqrt((c - xc) ** 2 + (r - yc) ** 2)
-                    if w <= 0:
-                        continue
-                    if w > 1:
-                        w = 1.0
-                    w *= s
-                    m += w
-                    mx += w * c
-                    my += w * r
-            if m <= 0:
-                break
-            nx = mx / m
-            ny = my / m
-            step = max(abs(nx - xc), abs(ny - yc))
-            xc = nx
-            yc = ny
-            # a linear contraction by q per step lies step * q / (1 - q) from its fixed point
-            q = min(step / last, 0.95) if last > 0 else 0.0
-            last = step
-            if step * max(q / (1.0 - q), 1.0) < tol:
-                valid[i] = True
-                break
-        out[i, 0] = xc
-        out[i, 1] = yc
-        mass[i] = m
-    return out, mass, valid
 
 
 def disc_centres(signal: np.ndarray, start: np.ndarray, size_px: float, iters: int = 100,
@@ -305,7 +210,7 @@ def disc_centres(signal: np.ndarray, start: np.ndarray, size_px: float, iters: i
     """
     radius = max((size_px - 1.0) / 2.0, 1.0)
     start = np.asarray(start, np.float64).reshape(-1, 2)
-    return _disc_refine(np.ascontiguousarray(signal, np.float32), np.ascontiguousarray(start[:, 0]),
+    return kernels().disc_refine(np.ascontiguousarray(signal, np.float32), np.ascontiguousarray(start[:, 0]),
                         np.ascontiguousarray(start[:, 1]), float(radius), int(iters), float(tol_px))
 
 

@@ -100,12 +100,24 @@ def test_a_run_starts_with_the_collector_off_and_other_commands_do_not():
 
 
 def test_settling_the_start_up_loads_the_kernels_and_turns_the_collector_on():
-    """Only the scene's own kernels and modules: a drum run never imports the slice's (scipy.special)."""
+    """Only the scene's own kernels and modules: a drum run never imports the slice's (scipy.special),
+    and with its kernels compiled ahead of time neither numba nor scipy."""
+    from pipeline.aot import load
+
+    if not load("pipeline.drumkernels").__name__.endswith("_aot"):  # built here first if need be
+        pytest.skip("no ahead-of-time build on this machine")
     out = python("import gc, sys; gc.disable(); from pipeline.analysis import settle_start_up; "
-                 "settle_start_up('drum'); from pipeline.interfaces import turn_cubic_u8; "
-                 "print(gc.isenabled(), gc.get_freeze_count() > 10000, len(turn_cubic_u8.signatures), "
-                 "'pipeline.slice' in sys.modules, 'scipy.special' in sys.modules)")
-    assert out == "True True 1 False False"
+                 "settle_start_up('drum'); from pipeline.interfaces import kernels; "
+                 "print(gc.isenabled(), gc.get_freeze_count() > 1000, kernels().__name__, "
+                 "'pipeline.slice' in sys.modules, 'numba' in sys.modules, "
+                 "any(m.startswith('scipy') for m in sys.modules))")
+    assert out == "True True drumkernels_aot False False False"
+    for module in ("pipeline.locatekernels", "pipeline.linkkernels"):
+        load(module)
+    out = python("import gc, sys; gc.disable(); from pipeline.analysis import settle_start_up; "
+                 "settle_start_up('slice'); from pipeline import fastlocate, link; "
+                 "print(fastlocate.kernels().__name__, link.kernels().__name__, 'numba' in sys.modules)")
+    assert out == "locatekernels_aot linkkernels_aot False"  # a slice run: no numba either
     assert python("import gc; from pipeline.analysis import settle_start_up; settle_start_up('drum'); "
                   "print(gc.get_freeze_count())") == "0"  # the collector was on: nothing to settle
     out = python("import gc, sys; gc.disable(); from pipeline.analysis import settle_start_up; "

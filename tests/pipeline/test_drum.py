@@ -212,9 +212,13 @@ def test_lag_bias_model_recovers_a_lag_linear_bias():
 
 
 def test_warm_up_compiles_the_drum_kernels():
-    """``drumflow batch`` warms the kernels in the parent before starting workers side by side."""
+    """``drumflow batch`` warms the kernels in the parent before starting workers side by side: the
+    ahead-of-time module is built (or numba's JIT compiled) and loaded."""
     from pipeline.drum import warm_up
-    from pipeline.interfaces import flag_turned_u8, turn_cubic_u8
+    from pipeline.interfaces import kernels
 
     warm_up()
-    assert flag_turned_u8.signatures and turn_cubic_u8.signatures
+    k = kernels()
+    assert k.__name__ in ("drumkernels_aot", "pipeline.drumkernels")
+    if k.__name__ == "pipeline.drumkernels":  # the JIT: compiled for the warm-up's arguments
+        assert k.flag_turned_u8.signatures and k.turn_cubic_u8.signatures
