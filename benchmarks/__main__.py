@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks.core import compile_bytecode, format_table, mark_pareto, plot, write_csv
+from benchmarks.core import build_kernels, compile_bytecode, format_table, mark_pareto, plot, write_csv
 
 # (module, function) per benchmark; a bench returns rows, or (rows, goal lines)
 BENCHES = {
@@ -23,6 +23,7 @@ BENCHES = {
 def run(quick: bool, out: Path, only: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     compile_bytecode()
+    build_kernels()
     rows, notes, failed = [], [], []
     for name, (mod, fn) in BENCHES.items():
         if only and name not in only:

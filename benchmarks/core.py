@@ -26,6 +26,19 @@ def compile_bytecode() -> None:
             compileall.compile_dir(folder, quiet=2)
 
 
+KERNEL_MODULES = ("pipeline.drumkernels", "pipeline.locatekernels", "pipeline.linkkernels")
+
+
+def build_kernels() -> None:
+    """Build (once per machine) and load drumflow's ahead-of-time kernels before anything is timed
+    (:func:`pipeline.aot.load`), so that no timed run includes their first compilation, as none
+    includes numba's own."""
+    from pipeline.aot import load
+
+    for name in KERNEL_MODULES:
+        load(name)
+
+
 def mark_pareto(rows: list[dict]) -> list[dict]:
     """Mark the settings on the Pareto front of their stage: no other setting of the stage is at
     least as fast and at least as accurate on every error the stage measures, and better on one.

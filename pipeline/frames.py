@@ -228,8 +228,11 @@ def open_frames(path: str | Path) -> FrameSource:
     raise InputError(f"{path}: unsupported frame source (expected {expected})")
 
 
-AHEAD_BUDGET_MB = 128  # decoded frames held ahead of the analysis at most (~1.2 s of decoding; a forked
-# decoder's parent may hold up to half as much again of frames it decoded itself)
+AHEAD_BUDGET_MB = 48  # decoded frames held ahead of the analysis at most (~0.4-0.5 s of decoding, about
+# the start-up of a run with compiled kernels; a forked decoder's parent may hold up to half as much
+# again of frames it decoded itself).  A ring of slots reused: a fresh page costs ~3 us here (zeroed
+# and mapped by the kernel), and with 128 MB every slot of a 1000-frame movie was a fresh one
+# (1000-frame slice run 1.41-1.66 -> 1.36-1.41 s, 512-frame drum run 1.13-1.39 -> 1.10-1.14 s)
 
 
 def frames_ahead(source: FrameSource, budget_mb: float = AHEAD_BUDGET_MB, least: int = 8) -> int:
