@@ -150,40 +150,55 @@ def build(module_name: str, out: Path) -> None:
         os.replace(built, out)
 
 
+def writable(folder: Path) -> bool:
+    """Whether files can be made in ``folder`` (made if missing)."""
+    import tempfile
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
+
+
 @functools.cache
 def load(module_name: str) -> ModuleType:
     """The kernels of the numba module ``module_name`` (a module of ``@numba.njit`` functions with an
     ``EXPORTS`` dict), compiled ahead of time (built here on first use), or the numba module itself
     where that is switched off or cannot be built.  Both have the same functions."""
-    spec = importlib.util.find_spec(module_name)
-    source = Path(spec.origin)
-    if enabled():
-        key = build_key(source)
-        name = module_name.rsplit(".", 1)[-1] + "_aot"
-        file = f"{name}-{key}{sysconfig.get_config_var('EXT_SUFFIX') or '.so'}"
-        dirs = cache_dirs(source)
-        for d in dirs:
-            if (d / file).exists():
-                try:
-                    return _import_path(name, d / file)
-                except ImportError as exc:  # a damaged file: build it again below
-                    log.debug("%s: %s", d / file, exc)
-        if not any((d / (file + ".failed")).exists() for d in dirs):
-            reasons = []
-            for d in dirs:
-                try:
-                    log.info("compiling %s ahead of time into %s (once per machine)", module_name, d)
-                    build(module_name, d / file)
-                    return _import_path(name, d / file)
-                except PermissionError as exc:  # not writable here: the next place
-                    reasons.append(f"{d}: {exc}")
-                except Exception as exc:  # no compiler, or pycc failed: numba's JIT from now on
-                    reasons.append(f"{d}: {type(exc).__name__}: {exc}")
-                    try:
-                        (d / (file + ".failed")).write_text("\n".join(reasons) + "\n")
-                    except OSError:
-                        pass
-                    break
-            log.warning("could not compile %s ahead of time (%s); using numba's JIT", module_name,
-                        "; ".join(reasons))
-    return importlib.import_module(module_name)
+    source = Path(importlib.util.find_spec(module_name).origin)
+    if not enabled():
+        return importlib.import_module(module_name)
+    name = module_name.rsplit(".", 1)[-1] + "_aot"
+    file = f"{name}-{build_key(source)}{sysconfig.get_config_var('EXT_SUFFIX') or '.so'}"
+    dirs = cache_dirs(source)
+    for d in dirs:
+        if (d / file).exists():
+            try:
+                return _import_path(name, d / file)
+            except ImportError as exc:  # a damaged file: built again below
+                log.debug("%s: %s", d / file, exc)
+    failed = [d / (file + ".failed") for d in dirs if (d / (file + ".failed")).exists()]
+    if failed:  # a build failed before: not tried again (delete the file to try again)
+        log.debug("%s: numba's JIT (the ahead-of-time build failed before: %s)", module_name, failed[0])
+        return importlib.import_module(module_name)
+    target = next((d for d in dirs if writable(d)), None)
+    if target is None:
+        log.warning("could not compile %s ahead of time (none of %s is writable); using numba's JIT",
+                    module_name, ", ".join(map(str, dirs)))
+        return importlib.import_module(module_name)
+    log.info("compiling %s ahead of time into %s (once per machine)", module_name, target)
+    try:
+        build(module_name, target / file)
+        return _import_path(name, target / file)
+    except Exception as exc:  # no C compiler, or pycc failed: numba's JIT from now on
+        marker = target / (file + ".failed")
+        try:
+            marker.write_text(f"{type(exc).__name__}: {exc}\n")
+        except OSError:
+            pass
+        log.warning("could not compile %s ahead of time (%s: %s); using numba's JIT (delete %s to try "
+                    "again)", module_name, type(exc).__name__, str(exc).splitlines()[0] if str(exc) else "",
+                    marker)
+        return importlib.import_module(module_name)

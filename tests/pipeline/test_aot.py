@@ -108,3 +108,13 @@ def test_compiled_kernels_release_the_gil(both):
         count += 1
     t.join()
     assert count > 10_000  # held, the GIL would let the loop run only between the calls
+
+
+def test_nowhere_to_keep_the_build_falls_back_to_the_jit(tmp_path):
+    (tmp_path / "a_file").write_text("")
+    code = ("import logging; logging.basicConfig(); from pipeline.aot import load; "
+            "print(load('pipeline.drumkernels').__name__)")
+    out = python(code, DRUMFLOW_AOT_DIR=str(tmp_path / "a_file" / "cache"))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "pipeline.drumkernels"
+    assert "is writable" in out.stderr
