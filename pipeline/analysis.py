@@ -1,8 +1,8 @@
 """Run one scene end to end and write its HDF5 output (used by ``drumflow run`` and ``batch``).
 
 Speed: a run starts decoding its frames (:func:`early_frames`, a forked child) before it imports
-the analysis (numba, scipy, h5py: most of a run's fixed cost), so on two cores the decoding and the
-start-up overlap, and then the decoding and the analysis.
+the analysis (h5py, scipy.special for a slice, the compiled kernels: :mod:`pipeline.aot`), so on
+two cores the decoding and the start-up overlap, and then the decoding and the analysis.
 """
 from __future__ import annotations
 
@@ -156,7 +156,8 @@ def write_stages(f, steps: list, timing: dict) -> None:
 
 
 def warm_up(kinds: set[str]) -> None:
-    """Run each kind's numba kernels once on a tiny input (compiling or loading them)."""
+    """Run each kind's compiled kernels once on a tiny input (building, compiling or loading them:
+    :mod:`pipeline.aot`)."""
     import numpy as np
 
     if "slice" in kinds:  # imported per kind: a drum run needs none of the slice's modules (scipy.special)

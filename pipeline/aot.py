@@ -44,6 +44,7 @@ def enabled() -> bool:
     return os.environ.get(ENV_SWITCH, "1") != "0"
 
 
+@functools.cache
 def cpu_signature() -> str:
     """What the compiled code depends on of this machine: the CPU model and its instruction set
     (``/proc/cpuinfo`` on Linux), else the platform's processor name."""

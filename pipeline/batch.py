@@ -219,9 +219,10 @@ def run_batch(jobs: list[Job], *, workers: int = 0, scheduler: str | None = None
 
 
 def warm_up(jobs: list[Job]) -> None:
-    """Compile the numba kernels the jobs need in this process first, so that parallel workers only
-    read numba's on-disk cache: workers compiling and writing it at once can corrupt it (numba
-    issue #4807)."""
+    """Build (or compile) the kernels the jobs need in this process first, so that parallel workers
+    only load them: the ahead-of-time modules (:mod:`pipeline.aot`) are then built once, not by every
+    worker at once, and where numba's JIT runs instead, workers compiling and writing its on-disk
+    cache at once can corrupt it (numba issue #4807)."""
     from .analysis import warm_up as warm
 
     warm({j.doc["scene"]["kind"] for j in jobs})

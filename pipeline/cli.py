@@ -71,6 +71,26 @@ FAST_EXIT = {"run"}
 QUIET_START = {"run"}
 
 
+def reuse_freed_memory() -> None:
+    """Ask glibc's allocator (where there is one) to serve blocks below 16 MB from its heap and to
+    keep up to 256 MB of freed memory mapped, instead of returning it to the kernel at once.
+
+    A run allocates and frees a frame-sized array or two per frame (0.1-0.2 MB), and with the
+    default thresholds those come back as fresh pages, each zeroed and mapped by the kernel (~3 us a
+    page here): ~20 page faults per frame in the parent (a 1000-frame slice run: 40 000 -> 22 000
+    faults, 0.1-0.2 s less system time).  Freed blocks are reused, so memory stays flat.
+    """
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc (macOS, musl): nothing to tune
+        return
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+    mallopt(M_MMAP_THRESHOLD, 16 << 20)
+    mallopt(M_TRIM_THRESHOLD, 256 << 20)
+
+
 def exit_now(status: int) -> None:
     """Flush what was printed and logged, and end the process at once (no atexit, no teardown)."""
     logging.shutdown()
@@ -89,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if own else list(argv)
     if own and command_of(argv) in QUIET_START:
         gc.disable()
+        reuse_freed_memory()
     status = run_command(argv)
     if own and command_of(argv) in FAST_EXIT:
         exit_now(status)
