@@ -9,11 +9,12 @@ and needs neither numba nor LLVM at run time.
 :func:`load` returns such a module for a kernel module that lists its ``EXPORTS`` (name ->
 numba signature; C-ordered arrays), building it on first use into a cache next to the source
 (``pipeline/__pycache__``, else ``~/.cache/drumflow``): 10-30 s a module, about a minute for
-drumflow's three, as numba's own first compile of them.  The build is keyed by the kernel source, Python, numpy, numba and this CPU (the code is
-compiled for the host CPU, as numba's JIT is), so a changed kernel or another machine builds its
-own.  Where the build fails (no C compiler) or ``DRUMFLOW_AOT=0``, :func:`load` returns the numba
-module itself (JIT): the same results, at numba's start-up cost.  A failed build is remembered
-(a ``.failed`` file with the reason) and not tried again for the same key.
+drumflow's three, as numba's own first compile of them.  The build is keyed by the kernel source,
+Python, numpy, numba and this CPU (the code is compiled for the host CPU, as numba's JIT is), so
+a changed kernel or another machine builds its own.  Where the build fails (no C compiler) or
+``DRUMFLOW_AOT=0``, :func:`load` returns the numba module itself (JIT): the same results, at
+numba's start-up cost.  A failed build is remembered (a ``.failed`` file with the reason) and not
+tried again for the same key.
 
 The exported functions release the GIL while they run, as the JIT's ``nogil=True`` kernels do
 (:func:`releasing_the_gil`): threads run them in parallel.  ``numba.pycc`` is marked "pending

@@ -1,4 +1,5 @@
-"""The fast path of binarise + locate: a few numba passes over the frame, one small kernel per bead.
+"""The fast path of binarise + locate: a few numba passes over the frame, one small kernel per bead
+(the kernels are in :mod:`pipeline.locatekernels`, compiled ahead of time: :mod:`pipeline.aot`).
 
 It measures what :func:`pipeline.binarise.binarise` followed by :func:`pipeline.locate.locate` with
 the ``gaussian`` estimator measures (the same fixed point of the same Gaussian-weighted centre of

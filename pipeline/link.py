@@ -14,14 +14,15 @@ predicted from its velocity.
   ``tolerance_px`` of the prediction; none, several, or a bead claimed by two tracks ends it.
 * Two starts claiming the same bead b are both refused (ambiguous).
 
-:func:`link_window` runs the rule in one numba kernel: each frame's beads are sorted into a grid of
-cells ``max(search_px, tolerance_px)`` wide, so every query scans at most 3 x 3 cells; the cost is
-linear in the number of beads (~0.05 ms per frame of 400 beads).  :func:`link_window_kdtree` is the
-same rule vectorised over the beads of a frame with k-d trees (the reference the tests compare
-against; it considers at most the 8 nearest start candidates).  Neither can raise on dense frames:
-ambiguity just ends a track.  The kernel also never fails on degenerate input: a point without a
-finite position is never linked, radii beyond the window's extent are clipped to it, the grid
-never has more than ~16 cells per bead, and more than 64 start candidates count as ambiguous.
+:func:`link_window` runs the rule in one numba kernel (:mod:`pipeline.linkkernels`): each frame's
+beads are sorted into a grid of cells ``max(search_px, tolerance_px)`` wide, so every query scans at
+most 3 x 3 cells; the cost is linear in the number of beads (~0.05 ms per frame of 400 beads).
+:func:`link_window_kdtree` is the same rule vectorised over the beads of a frame with k-d trees (the
+reference the tests compare against; it considers at most the 8 nearest start candidates).  Neither
+can raise on dense frames: ambiguity just ends a track.  The kernel also never fails on degenerate
+input: a point without a finite position is never linked, radii beyond the window's extent are
+clipped to it, the grid never has more than ~16 cells per bead, and more than 64 start candidates
+count as ambiguous.
 """
 from __future__ import annotations
 
@@ -196,7 +197,8 @@ def link_window(points: list[np.ndarray], settings: LinkSettings, first_frame: i
     WindowTracks with the tracks of at least ``settings.min_length`` frames.
     """
     px, py, off = _columns(points)
-    members = kernels().link(px, py, off, float(settings.search_px), float(settings.tolerance_px), int(settings.min_length))
+    members = kernels().link(px, py, off, float(settings.search_px), float(settings.tolerance_px),
+                             int(settings.min_length))
     return WindowTracks(members, _summary(px, py, off, members, first_frame))
 
 
