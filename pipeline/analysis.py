@@ -190,9 +190,10 @@ def settle_start_up(kind: str | None) -> None:
     Nothing to do when the collector is on.
 
     ``drumflow run`` starts with the collector off (:data:`pipeline.cli.QUIET_START`): the imports
-    and numba's first kernel load make ~1e6 objects that live as long as the process, and the
-    collections among them cost ~0.1 s.  Frozen, they are never scanned again; what the analysis
-    makes afterwards is collected as usual, so memory stays flat however long the movie.
+    make objects that live as long as the process (~75 000 with the kernels compiled ahead of time;
+    ~1e6 where numba's JIT loads them, whose collections cost ~0.1 s).  Frozen, they are never
+    scanned again; what the analysis makes afterwards is collected as usual, so memory stays flat
+    however long the movie.
     """
     if gc.isenabled():
         return

@@ -93,6 +93,11 @@ def cache_dirs(source: Path) -> list[Path]:
     return [source.parent / "__pycache__", user]
 
 
+def compiled_name(module_name: str) -> str:
+    """The extension module's name for the kernels of ``module_name`` ("pipeline.x" -> "x_aot")."""
+    return module_name.rsplit(".", 1)[-1] + "_aot"
+
+
 def _import_path(name: str, path: Path) -> ModuleType:
     """Load the extension module ``name`` from the file ``path``."""
     loader = importlib.machinery.ExtensionFileLoader(name, str(path))
@@ -109,7 +114,8 @@ def releasing_the_gil():
 
     pycc compiles with default ``Flags`` (``release_gil`` off) and has no option for it; the wrapper
     numba generates honours the flag (``typed_passes``: ``create_cpython_wrapper(flags.release_gil)``),
-    so the build swaps in flags with it on.  Tested: two threads run a compiled kernel in parallel.
+    so the build swaps in flags with it on.  Tested: the main thread runs Python while a compiled
+    kernel runs in another thread.
     """
     import numba.pycc.compiler as pycc_compiler
 
@@ -138,7 +144,7 @@ def build(module_name: str, out: Path) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # numba.pycc is "pending deprecation" (no replacement yet)
         from numba.pycc import CC
-    name = module_name.rsplit(".", 1)[-1] + "_aot"
+    name = compiled_name(module_name)
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=".build-") as tmp:
         cc = CC(name)
@@ -174,7 +180,7 @@ def load(module_name: str) -> ModuleType:
     source = Path(importlib.util.find_spec(module_name).origin)
     if not enabled():
         return importlib.import_module(module_name)
-    name = module_name.rsplit(".", 1)[-1] + "_aot"
+    name = compiled_name(module_name)
     file = f"{name}-{build_key(source)}{sysconfig.get_config_var('EXT_SUFFIX') or '.so'}"
     dirs = cache_dirs(source)
     for d in dirs:

@@ -65,9 +65,11 @@ def setup_logging(args: argparse.Namespace) -> None:
 FAST_EXIT = {"run"}
 
 
-# Commands that start with the garbage collector off: a run's imports and numba's first kernel loads
-# make ~1e6 long-lived objects, and collecting among them cost ~0.1 s of its ~0.8 s start-up for
-# nothing.  :func:`pipeline.analysis.settle_start_up` freezes them and turns the collector back on.
+# Commands that start with the garbage collector off: a run's imports make long-lived objects, and
+# collecting among them is work for nothing.  Where numba's JIT loads the kernels they are ~1e6 and
+# the collections cost ~0.1 s; with the kernels compiled ahead of time (pipeline.aot) ~75 000, and
+# the gain is within the noise.  :func:`pipeline.analysis.settle_start_up` freezes them and turns
+# the collector back on.
 QUIET_START = {"run"}
 
 

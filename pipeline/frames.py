@@ -358,10 +358,11 @@ class ForkedDecoder:
     :data:`TAKE_MARGIN` beyond the frame the child is at (which the child publishes in the
     mapping), within ``slots`` of the one asked for and with at most ``slots // 2`` of its own.
     (The first, not the last: the two then move through the movie together and finish decoding at
-    once, instead of the parent being left with its own frames at the end to analyse alone.)  It marks the frame taken there first; the child sends ``N`` for a taken frame
-    instead of decoding it.  A child that read the mark a moment too early decodes the frame as
-    well: one decode wasted, the result the same.  A frame whose own read fails is read again when
-    its turn comes (the error is raised then, in order).
+    once, instead of the parent being left with its own frames at the end to analyse alone.)  It
+    marks the frame taken there first; the child sends ``N`` for a taken frame instead of decoding
+    it.  A child that read the mark a moment too early decodes the frame as well: one decode
+    wasted, the result the same.  A frame whose own read fails is read again when its turn comes
+    (the error is raised then, in order).
 
     Parameters
     ----------

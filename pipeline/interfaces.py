@@ -550,19 +550,11 @@ def turn_cubic_u8(src: np.ndarray, M: np.ndarray, width: int, height: int) -> np
     return kernels().turn_cubic_u8(c(src), c(M, dtype=np.float64), int(width), int(height))
 
 
-def flag_turned_u8(prev, cur, boxes, mats, table, flags) -> None:
-    """:func:`compare_pieces` in one compiled call (:func:`pipeline.drumkernels.flag_turned_u8`):
-    ``boxes`` (n, 4) int64, ``mats`` (n, 2, 2, 3) float64, ``table`` uint8 (256,), ``flags`` uint8
-    C-ordered (written in place)."""
-    c = np.ascontiguousarray
-    kernels().flag_turned_u8(c(prev), c(cur), c(boxes, dtype=np.int64), c(mats, dtype=np.float64), c(table), flags)
-
-
 def pack_pieces(pieces: list) -> tuple[np.ndarray, np.ndarray] | None:
-    """The pieces (y0, y1, x0, x1, [forward, back]) as :func:`flag_turned_u8` takes them: boxes
-    (n, 4) int64 and maps (n, 2, 2, 3); None when a piece lacks its two maps or one turns too far
-    for the compiled bicubic (:data:`MAX_CUBIC_U8_SIN`).  A burst's pieces serve all its frames:
-    packed once, not per frame."""
+    """The pieces (y0, y1, x0, x1, [forward, back]) as :func:`pipeline.drumkernels.flag_turned_u8`
+    takes them: boxes (n, 4) int64 and maps (n, 2, 2, 3); None when a piece lacks its two maps or
+    one turns too far for the compiled bicubic (:data:`MAX_CUBIC_U8_SIN`).  A burst's pieces serve
+    all its frames: packed once, not per frame."""
     if not pieces or not all(len(Ms) == 2 and all(abs(M[0, 1]) < MAX_CUBIC_U8_SIN for M in Ms) for *_, Ms in pieces):
         return None
     return np.array([p[:4] for p in pieces], np.int64), np.array([p[4] for p in pieces], np.float64)
@@ -574,8 +566,9 @@ def compare_pieces(prev: np.ndarray, cur: np.ndarray, pieces: list, threshold, k
     in every piece (y0, y1, x0, x1, warps) of the crop: :func:`compare_turned` on each.
 
     uint8 frames with a threshold table and no tolerance take one compiled call for all the pieces
-    (:func:`flag_turned_u8`; the work per piece is small enough for Python's per-call cost to count),
-    given the pieces ``packed`` (:func:`pack_pieces`; packed here when not given).
+    (:func:`pipeline.drumkernels.flag_turned_u8`; the work per piece is small enough for Python's
+    per-call cost to count), given the pieces ``packed`` (:func:`pack_pieces`; packed here when not
+    given).
     """
     if not pieces:
         return
@@ -593,8 +586,9 @@ def turn(img: np.ndarray, M: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     output of ``size`` = (width, height): bicubic, the border replicated (as ``cv2.warpAffine`` with
     INTER_CUBIC and BORDER_REPLICATE, to one grey level).
 
-    uint8 frames under a rotation of less than 45 deg take :func:`turn_cubic_u8` (about 3x faster
-    here than cv2's bicubic, which is not vectorised); other frames cv2.
+    uint8 frames under a rotation of less than 45 deg take :func:`turn_cubic_u8` (168 us per 400x480
+    frame here against cv2's bicubic's 0.7-1.4 ms on 2-1 threads: cv2's is not vectorised); other
+    frames cv2.
     """
     if img.dtype == np.uint8 and abs(M[0, 1]) < MAX_CUBIC_U8_SIN and img.flags.c_contiguous:
         return turn_cubic_u8(img, M, size[0], size[1])
