@@ -35,7 +35,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 
-from .geometry import Curvilinear
+from closures.geometry import Curvilinear
 
 log = logging.getLogger("drumflow")
 
@@ -659,7 +659,7 @@ def check_zero_lag(scen: ScenarioFit, scen0: ScenarioFit, scen0_no_reach: Scenar
       rms_a^2 - rms_b^2 has the same sign); if not, the lag made it, and it becomes "undecided".
 
     ``scen0_no_reach``: the same zero-lag fit with H's highlight-reach correction undone
-    (:func:`pipeline.interfaces.restore_highlight_offset`).  That correction is a systematic of
+    (:func:`pipeline.drum.interfaces.restore_highlight_offset`).  That correction is a systematic of
     its own size (the lowest flowing beads sit above the interface by about as much; docs/drum.md,
     sixth pass), so the sign test is made over its range: the verdict of ``scen`` also stands if
     ``scen0_no_reach`` favours it.  It becomes "undecided" only if the zero-lag fit favours the
@@ -719,13 +719,13 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
     min_contrast, R_sys_mm : see :func:`fit_scenarios` (R_sys_mm: scalar or one per profile point).
     n_boot, seed : bootstrap replicates and seed (every interval is reproducible).
     curv_zero_lag : the same profile with H extrapolated to zero lag
-        (:func:`pipeline.interfaces.extrapolate_lag`), or None; with it the scenario verdict must
+        (:func:`pipeline.drum.interfaces.extrapolate_lag`), or None; with it the scenario verdict must
         survive :func:`check_zero_lag`.
     R_sys_zero_lag_mm : the systematic error of the zero-lag profile's R (mm, one sigma, smooth
         along the layer; ``R_sys_mm`` of its :func:`fit_scenarios`): the drum stage states the rms
-        of H(2k) - H(k) about its lag-bias model (:func:`pipeline.interfaces.fit_lag_bias`).
+        of H(2k) - H(k) about its lag-bias model (:func:`pipeline.drum.interfaces.fit_lag_bias`).
     curv_zero_lag_no_reach : the zero-lag profile with H's highlight-reach correction undone
-        (:func:`pipeline.interfaces.restore_highlight_offset`), or None: the other end of that
+        (:func:`pipeline.drum.interfaces.restore_highlight_offset`), or None: the other end of that
         systematic in :func:`check_zero_lag`'s sign test (fitted with the same R_sys_zero_lag_mm).
 
     Raises
@@ -800,7 +800,7 @@ def write_closures(group, dc: DrumClosures) -> None:
     F_per_rho_fitted_p_mm2_per_s2; groups F1F2 and F1F2_fitted_p with theta_deg, F1_mm_per_s,
     F1_mm_per_s_ci95, F2_per_mm_per_s, F2_per_mm_per_s_ci95, n_points.
     """
-    from pipeline.h5out import write, write_fitted
+    from pipeline.store.writer import write, write_fitted
 
     s, m = dc.scenarios, dc.mu_eta
     write_fitted(group, "p_a_per_s", s.p_a_per_s, s.p_a_per_s_ci95)

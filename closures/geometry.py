@@ -480,7 +480,7 @@ def write_curvilinear(group, curv: Curvilinear, q_mm2_per_s: np.ndarray) -> None
     attributes
     x0_X_mm, x0_H_mm, x0_kind, omega_sign, H_noise_mm, S_noise_mm.
     """
-    from pipeline.h5out import write
+    from pipeline.store.writer import write
 
     q = np.asarray(q_mm2_per_s, dtype=float)
     if q.shape != curv.x_mm.shape:

@@ -37,7 +37,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from pipeline.config import opt, section
+from pipeline.config.schema import opt, section
 from pipeline.errors import ConfigError
 
 G_MM_PER_S2 = 9810.0

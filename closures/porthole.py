@@ -733,7 +733,7 @@ def curve_for(d_mm: float, gap_mm: float, seed: int = 0, method: str = "removal"
 
 def write_curve(group, curve: PortholeCurve, rho_fit: tuple[float, float] = (0.5, 0.57)) -> tuple[float, float]:
     """Write a curve into an HDF5 group (datasets with units "1"; attrs k, k_ci95 fitted over rho_fit)."""
-    from pipeline.h5out import write, write_fitted
+    from pipeline.store.writer import write, write_fitted
 
     for name in ("rho_real", "rho_view", "k", "k_ci95"):
         write(group, name, getattr(curve, name), "1")

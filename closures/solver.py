@@ -55,8 +55,7 @@ from numba import njit
 
 from pipeline.errors import ConfigError, InputError
 
-from .models import (KIND_RICCATI, ClosureModel, kernel_bed_speed, kernel_exchange, kernel_exchange_step,
-                     kernel_flux, kernel_speed)
+from closures.models import KIND_RICCATI, ClosureModel, kernel_bed_speed, kernel_exchange, kernel_exchange_step, kernel_flux, kernel_speed
 
 LIMITERS = {"minmod": 0, "vanleer": 1, "mc": 2}
 CFL_LIMIT = {1: 1.0, 2: 0.5}

@@ -52,8 +52,7 @@ from scipy.optimize import brentq
 
 from pipeline.errors import ConfigError, InputError
 
-from .models import (KIND_BCRE, KIND_RICCATI, KIND_TABERLET, ClosureModel, kernel_exchange,
-                     kernel_thickness)
+from closures.models import KIND_BCRE, KIND_RICCATI, KIND_TABERLET, ClosureModel, kernel_exchange, kernel_thickness
 
 COUPLINGS = ("momentum", "mass")
 

@@ -232,7 +232,7 @@ def to_markdown(t: ClosureTable) -> str:
 
 def write_table(f, t: ClosureTable) -> None:
     """``/closures`` attrs (each scalar with _ci95), ``/closures/runs``, ``F1F2`` and ``profiles`` tables."""
-    from pipeline.h5out import write, write_fitted
+    from pipeline.store.writer import write, write_fitted
 
     g = f.create_group("closures")
     for k, e in t.scalars.items():

@@ -7,7 +7,7 @@
 
 def __getattr__(name: str):
     if name == "load_results":
-        from .results import load_results
+        from pipeline.store.results import load_results
 
         return load_results
     raise AttributeError(f"module 'pipeline' has no attribute {name!r}")

@@ -36,7 +36,7 @@ from scipy.optimize import brentq
 from scipy.spatial import cKDTree
 
 from pipeline.errors import InputError
-from pipeline.h5out import atomic_h5, write
+from pipeline.store.writer import atomic_h5, write
 
 __all__ = [
     "BeadLook",

@@ -20,9 +20,9 @@ def python(code: str, **env) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def both():
     """(ahead of time, JIT) kernel modules."""
-    import pipeline.drumkernels as jit
+    import pipeline.drum.drum_kernels as jit
 
-    compiled = aot.load("pipeline.drumkernels")
+    compiled = aot.load("pipeline.drum.drum_kernels")
     if compiled is jit:
         pytest.skip("no ahead-of-time build on this machine (no C compiler): the JIT is all there is")
     return compiled, jit
@@ -65,31 +65,31 @@ def test_the_build_key_follows_the_source_and_the_machine(tmp_path):
 
 
 def test_a_module_is_built_once_into_the_cache_and_loaded_without_numba(tmp_path):
-    code = ("import sys; from pipeline.aot import load; k = load('pipeline.drumkernels'); "
+    code = ("import sys; from pipeline.aot import load; k = load('pipeline.drum.drum_kernels'); "
             "print(k.__name__, 'numba' in sys.modules)")
     first = python(code, DRUMFLOW_AOT_DIR=str(tmp_path))
     assert first.returncode == 0, first.stderr
-    built = list(tmp_path.glob("drumkernels_aot-*"))
-    if first.stdout.split()[0] != "drumkernels_aot":
+    built = list(tmp_path.glob("drum_kernels_aot-*"))
+    if first.stdout.split()[0] != "drum_kernels_aot":
         pytest.skip("no ahead-of-time build on this machine")
     assert len(built) == 1 and not list(tmp_path.glob(".build-*"))  # one whole file, no leftovers
     again = python(code, DRUMFLOW_AOT_DIR=str(tmp_path))
-    assert again.stdout.split() == ["drumkernels_aot", "False"]  # loaded, not built: no numba
+    assert again.stdout.split() == ["drum_kernels_aot", "False"]  # loaded, not built: no numba
     off = python(code, DRUMFLOW_AOT_DIR=str(tmp_path), DRUMFLOW_AOT="0")
-    assert off.stdout.split() == ["pipeline.drumkernels", "True"]
+    assert off.stdout.split() == ["pipeline.drum.drum_kernels", "True"]
 
 
 def test_a_build_that_fails_falls_back_to_the_jit_and_is_not_tried_again(tmp_path):
     code = ("import logging, sys; logging.basicConfig(); from pipeline.aot import load; "
-            "print(load('pipeline.drumkernels').__name__)")
+            "print(load('pipeline.drum.drum_kernels').__name__)")
     env = dict(DRUMFLOW_AOT_DIR=str(tmp_path), CC="/nonexistent/cc", LDSHARED="/nonexistent/cc -shared")
     first = python(code, **env)
     assert first.returncode == 0, first.stderr
-    assert first.stdout.strip() == "pipeline.drumkernels"
-    assert "could not compile pipeline.drumkernels ahead of time" in first.stderr
+    assert first.stdout.strip() == "pipeline.drum.drum_kernels"
+    assert "could not compile pipeline.drum.drum_kernels ahead of time" in first.stderr
     assert len(list(tmp_path.glob("*.failed"))) == 1
     again = python(code, **env)
-    assert again.stdout.strip() == "pipeline.drumkernels" and "could not compile" not in again.stderr
+    assert again.stdout.strip() == "pipeline.drum.drum_kernels" and "could not compile" not in again.stderr
 
 
 def test_compiled_kernels_release_the_gil(both):
@@ -113,8 +113,8 @@ def test_compiled_kernels_release_the_gil(both):
 def test_nowhere_to_keep_the_build_falls_back_to_the_jit(tmp_path):
     (tmp_path / "a_file").write_text("")
     code = ("import logging; logging.basicConfig(); from pipeline.aot import load; "
-            "print(load('pipeline.drumkernels').__name__)")
+            "print(load('pipeline.drum.drum_kernels').__name__)")
     out = python(code, DRUMFLOW_AOT_DIR=str(tmp_path / "a_file" / "cache"))
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "pipeline.drumkernels"
+    assert out.stdout.strip() == "pipeline.drum.drum_kernels"
     assert "is writable" in out.stderr

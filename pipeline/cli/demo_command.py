@@ -1,0 +1,190 @@
+"""``drumflow demo``: the whole chain on an embedded default, from synthetic movies to predictions.
+
+1. the elementary slice (section IV): render the default slice movie from the model, analyse it,
+   write ``DIR/slice.h5`` and ``DIR/velocity_profile.png``, print recovered beside true parameters;
+2. a small campaign (a few Omega): for each, a slice movie at the drum's centre (its slope and
+   thickness from the steady drum of the true closure) and a half-drum movie (curved interface
+   from the slope law), analysed with ``batch``; the drum fits take gamma_dot from the slice of the
+   same Omega;
+3. ``fit``: the closure table; 4. ``solve``: the steady drum predicted with that table, compared
+   with the drums it was fitted on; 5. ``report``: the figures and one HTML page.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+# The embedded default scene: the paper's elementary slice (gamma_dot = 34 1/s, theta = 35 deg, R = 12 mm,
+# lambda_creep = 7.6 mm), 300 frames at 1 kHz.
+DEFAULT_SLICE = {
+    "scene": {"kind": "slice", "frames": "frames", "fps": 1000.0, "pixel_size_mm": 0.227},
+    "beads": {"diameter_mm": 3.0, "porthole_factor": 1.61},
+    "drum": {"gap_mm": 7.0},
+    "render": {"seed": 1, "n_frames": 300, "theta_deg": 35.0, "gamma_dot_per_s": 34.0, "R_mm": 12.0,
+               "lambda_creep_mm": 7.6},
+}
+
+# The true closure of the campaign (the paper's values, p fitted in the drum): eq. 21 with p = 14 1/s.
+TRUE_CLOSURE = {"gamma_dot_per_s": 34.0, "p_per_s": 14.0, "mu": 0.4348, "eta_per_m": 10.0}
+CAMPAIGN_RPM = (2.0, 4.0, 6.0)
+
+
+def register(sub, common) -> None:
+    p = sub.add_parser("demo", parents=[common], help="the whole chain on synthetic movies",
+                       description="Render synthetic movies from the model and run the whole chain on them: the "
+                                   "slice analysis (DIR/slice.h5, DIR/velocity_profile.png), then a small campaign "
+                                   "(slice and half-drum movies at a few Omega) through batch, fit, solve and "
+                                   "report; prints recovered beside true values and where the results are.")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--frames", type=int, default=300, help="frames of the default slice movie (default 300)")
+    p.add_argument("--slice-only", action="store_true", help="only step 1, the elementary slice")
+    p.add_argument("--workers", type=int, default=2, help="batch worker processes (default 2)")
+    p.add_argument("--force", action="store_true", help="replace existing outputs")
+    p.set_defaults(func=main)
+
+
+def row(name, true, got, ci):
+    return f"{name:<22}{true:>10.3f}{got:>12.3f}{ci:>10.3f}{got - true:>+10.3f}"
+
+
+HEADER = f"{'parameter':<22}{'true':>10}{'recovered':>12}{'95 % CI':>10}{'error':>10}"
+
+
+def demo_slice(out: Path, frames: int, force: bool, progress: bool) -> Path:
+    import h5py
+
+    from pipeline.run.scene_runner import run_scene
+    from pipeline.report.figures import velocity_profile_figure
+    from pipeline.config.scene import load_scene
+    from pipeline.cli.render_command import render_doc
+
+    doc = {k: dict(v) for k, v in DEFAULT_SLICE.items()}
+    doc["render"]["n_frames"] = frames
+    scene_path = render_doc(doc, out / "movie", force=force, progress=progress)
+    h5 = out / "slice.h5"
+    run_scene(load_scene(scene_path), h5, force=force, progress=progress)
+    with h5py.File(h5, "r") as f:
+        s = f["slice"].attrs
+        p = f["slice/profile"]
+        fit = {k: float(s[k]) for k in ("gamma_dot_per_s", "R_mm", "v_creep_mm_per_s", "lambda_creep_mm")}
+        with h5py.File(out / "movie" / "truth.h5", "r") as t:
+            truth = (t["profile/z_mm"][:], t["profile/vx_mm_per_s"][:])
+        fig = velocity_profile_figure(out / "velocity_profile.png", p["z_mm"][:], p["vx_mm_per_s"][:],
+                                      p["vx_mm_per_s_ci99"][:], fit=fit, truth=truth,
+                                      title="drumflow demo: synthetic slice, 1 kHz")
+        r = doc["render"]
+        print("1. elementary slice")
+        print(HEADER)
+        for name in ("theta_deg", "gamma_dot_per_s", "R_mm", "lambda_creep_mm"):
+            print(row(name, r[name], s[name], s[name + "_ci95"]))
+        print(f"{int(s['n_tracks'])} tracks over {int(s['n_frames'])} frames; steady: {bool(s['steady'])}")
+    print(f"results: {h5}\nfigure:  {fig}\nmovie:   {scene_path.parent}\n")
+    return h5
+
+
+def campaign_docs(omega_rpm: float) -> tuple[dict, dict]:
+    """The slice and drum scene documents of one Omega (the slice at the steady drum's centre)."""
+    from closures.models import make_model
+    from closures.steady_drum import solve_steady_drum
+
+    model = make_model("bonamy", dict(TRUE_CLOSURE))
+    centre = solve_steady_drum(model, omega_rpm)
+    slice_doc = {
+        "scene": {"kind": "slice", "frames": "frames", "fps": 1000.0, "pixel_size_mm": 0.227},
+        "beads": {"diameter_mm": 3.0}, "drum": {"gap_mm": 7.0},
+        "output": {"features": False, "tracks": False},
+        "render": {"seed": int(10 + omega_rpm), "n_frames": 150, "theta_deg": round(float(centre.theta_centre_deg), 3),
+                   "R_mm": round(float(centre.R_centre_mm), 3), "gamma_dot_per_s": TRUE_CLOSURE["gamma_dot_per_s"],
+                   "lambda_creep_mm": 7.6, "surface_row_px": 30.0, "height_px": 320, "flow_direction": -1},
+    }
+    drum_doc = {
+        "scene": {"kind": "drum", "frames": "frames", "fps": 250.0, "pixel_size_mm": 0.468},
+        "beads": {"diameter_mm": 3.0}, "drum": {"diameter_mm": 450.0, "gap_mm": 7.0, "omega_rpm": omega_rpm},
+        "interfaces": {"burst_frames": 25, "bursts": 10},
+        "render": {"interface": "curved", "scenario": "a", "p_per_s": TRUE_CLOSURE["p_per_s"],
+                   "mu": TRUE_CLOSURE["mu"], "eta_per_m": TRUE_CLOSURE["eta_per_m"],
+                   "gamma_dot_per_s": TRUE_CLOSURE["gamma_dot_per_s"], "half": "right", "n_frames": 256,
+                   "seed": int(20 + omega_rpm)},
+    }
+    return slice_doc, drum_doc
+
+
+def demo_campaign(out: Path, workers: int, force: bool, progress: bool) -> None:
+
+    from pipeline.run.campaign import jobs_from, report, run_batch
+    from pipeline.config.schema import dump_toml, read_toml
+    from pipeline.cli.render_command import render_doc
+
+    movies, results = out / "campaign", out / "results"
+    movies.mkdir(parents=True, exist_ok=True)
+    slices, drums = [], []
+    t0 = time.perf_counter()
+    for omega in CAMPAIGN_RPM:
+        sdoc, ddoc = campaign_docs(omega)
+        tag = f"{omega:g}rpm"
+        slices.append(render_doc(sdoc, movies / f"slice_{tag}", force=force))
+        drum_scene = render_doc(ddoc, movies / f"drum_{tag}", force=force)
+        doc = read_toml(drum_scene)  # the drum fit takes gamma_dot from the slice of the same Omega
+        doc.setdefault("closure", {}).pop("gamma_dot_per_s", None)
+        doc["closure"]["slice"] = str((results / f"slice_{tag}.h5").resolve())
+        drum_scene.write_text(dump_toml(doc))
+        drums.append(drum_scene)
+    print(f"2. campaign at {', '.join(f'{o:g}' for o in CAMPAIGN_RPM)} rpm: movies rendered in "
+          f"{time.perf_counter() - t0:.0f} s ({movies})")
+    campaign = movies / "campaign.toml"
+    campaign.write_text("".join(f'[[scenes]]\nconfig = "{p.relative_to(movies)}"\nname = "{p.parent.name}"\n'
+                                for p in slices + drums))
+    jobs = jobs_from([campaign], results)
+    outcomes = []
+    for kind in ("slice", "drum"):  # slices first: the drum fits read their gamma_dot
+        outcomes += run_batch([j for j in jobs if j.name.startswith(kind)], workers=workers, force=force,
+                              progress=progress)
+    print(report(outcomes))
+    failed = [o for o in outcomes if o.status == "failed"]
+    if failed:
+        raise SystemExit(1)
+    outputs = [o.out for o in outcomes]
+
+    from closures.table import closure_table, write_table
+    from pipeline.store.writer import atomic_h5, write_root_attrs
+    from pipeline.config.schema import config_hash
+
+    table = closure_table(outputs)
+    table_path = results / "closures.h5"
+    with atomic_h5(table_path, force=True) as f:
+        write_table(f, table)
+        write_root_attrs(f, config_text="", config_hash=config_hash({"sources": list(table.sources)}),
+                         source=";".join(table.sources), products=["closures"])
+    s = table.scalars
+    print("\n3. closure table (fit)")
+    print(HEADER)
+    for name, true in (("gamma_dot_per_s", TRUE_CLOSURE["gamma_dot_per_s"]), ("p_a_per_s", TRUE_CLOSURE["p_per_s"]),
+                       ("mu_fitted_p", TRUE_CLOSURE["mu"]), ("eta_fitted_p_per_m", TRUE_CLOSURE["eta_per_m"])):
+        print(row(name, true, s[name].value, s[name].ci95))
+    print(f"gamma_dot independent of R and theta: {table.gamma_dot_independent}; best scenario: {table.best}")
+    print(f"table: {table_path}")
+
+    from pipeline.cli.main import main as cli
+
+    solve_cfg = movies / "solve-drum.toml"
+    solve_cfg.write_text('[solver]\nproblem = "drum-steady"\n[drum]\ndiameter_mm = 450.0\n'
+                         f'omega_rpm = {CAMPAIGN_RPM[-1]}\nfill = 0.5\n[closure]\nfrom = "{table_path.resolve()}"\n')
+    print("\n4. steady drum predicted with the table (solve)")
+    cli(["solve", str(solve_cfg), "--out", str(results / "solve-drum.h5"), "--force", "-q"])
+    print("\n5. report")
+    cli(["report", *outputs, str(table_path), str(results / "solve-drum.h5"), "--out", str(out / "report"),
+         "--force", "-q"])
+    print(f"\nresults: {results}\nreport:  {out / 'report' / 'report.html'}")
+
+
+def main(args: argparse.Namespace) -> int:
+    from pipeline.cli.main import progress_enabled
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = progress_enabled(args)
+    demo_slice(out, args.frames, args.force, progress)
+    if not args.slice_only:
+        demo_campaign(out, args.workers, args.force, progress)
+    return 0

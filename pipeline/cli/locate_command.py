@@ -1,0 +1,71 @@
+"""``drumflow locate``: binarise and locate the beads of every frame (this stage alone)."""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def register(sub, common) -> None:
+    p = sub.add_parser("locate", parents=[common], help="locate bead centres in a directory of frames",
+                       description="Binarise each frame and locate the bead centres (sub-pixel); write /features "
+                                   "(frame, x_px, y_px, mass, area_px) to OUT.h5.")
+    p.add_argument("frames", help="a directory of frames or a multipage TIFF")
+    p.add_argument("--out", required=True, help="output HDF5")
+    p.add_argument("--invert", action="store_true", help="dark particles on a bright background")
+    p.add_argument("--size", type=float, default=None, help="typical particle (blob) diameter in px (default 5)")
+    p.add_argument("--method", choices=["auto", "binary", "grey", "gaussian", "disc", "trackpy"],
+                   help="centroid estimator (default auto: gaussian below 8 px, disc from 8 px)")
+    p.add_argument("--force", action="store_true", help="replace an existing output")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from pipeline.cli.main import progress_enabled
+    from pipeline.frames import open_frames
+    from pipeline.store.writer import ColumnWriter, atomic_h5, check_target, write_root_attrs
+    from pipeline.config.scene import scene_from_doc
+    from pipeline.slice.slice_stage import locate_frame, slice_settings
+    from pipeline.errors import InputError
+
+    doc = {"scene": {"kind": "slice", "frames": str(Path(args.frames).resolve()), "fps": 1.0, "pixel_size_mm": 1.0},
+           "beads": {"diameter_mm": 2.0 * (args.size or 5.0)},
+           "binarise": {"invert": bool(args.invert)}, "locate": {}}
+    if args.size:
+        doc["locate"]["size_px"] = args.size
+    if args.method:
+        doc["locate"]["method"] = args.method
+    scene = scene_from_doc(doc, source="drumflow locate")
+    settings = slice_settings(scene)
+    out = check_target(args.out, args.force)
+    source = open_frames(args.frames)
+    frames = source
+    if progress_enabled(args):
+        from tqdm import tqdm
+
+        frames = tqdm(source, total=len(source), desc="locate", unit="frame", leave=False)
+    t0 = time.perf_counter()
+    n = 0
+    with atomic_h5(out, args.force) as f:
+        g = f.create_group("features")
+        cols = ColumnWriter(g, {"frame": ("i4", "1"), "x_px": ("f8", "px"), "y_px": ("f8", "px"),
+                                "mass": ("f4", "grey level"), "area_px": ("i4", "px")})
+        for k, frame in enumerate(frames):
+            feats = locate_frame(frame, settings)
+            if len(feats) == 0:
+                raise InputError(f"{source.name(k)}: no particles found (check --invert and --size)")
+            cols.append(frame=np.full(len(feats), k, np.int32), x_px=feats.x_px, y_px=feats.y_px, mass=feats.mass,
+                        area_px=feats.area_px)
+            n += len(feats)
+        cols.flush()
+        g.attrs["method"] = settings.locate.method
+        g.attrs["size_px"] = settings.locate.size_px
+        g.attrs["invert"] = bool(args.invert)
+        write_root_attrs(f, config_text=scene.text, config_hash=scene.hash, source=str(args.frames),
+                         products=["features"])
+    dt = time.perf_counter() - t0
+    print(f"{n} features in {len(source)} frames ({n / len(source):.1f} per frame, {len(source) / dt:.0f} frames/s)\n"
+          f"written {out}")
+    return 0

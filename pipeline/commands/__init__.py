@@ -1,1 +1,0 @@
-"""One module per ``drumflow`` command; each exposes ``register(subparsers, common)``."""

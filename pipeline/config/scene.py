@@ -1,0 +1,205 @@
+"""The scene config: what was filmed and how to analyse it.
+
+A scene is a TOML file of tables, each a frozen dataclass below.  ``[scene]``, ``[beads]`` and
+``[drum]`` describe the experiment; ``[binarise]``, ``[locate]``, ``[track]``, ``[profile]`` and
+``[output]`` tune the analysis and all have defaults.  Paths are relative to the config file.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pipeline.config.schema import ConfigText, apply_overrides, check_tables, opt, read_toml, section
+from pipeline.errors import ConfigError
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneSection:
+    kind: str = opt(doc="slice or drum", choices=("slice", "drum"))
+    frames: str = opt("frames", doc="directory of frames (natural sort of names), a multipage TIFF, "
+                                     "or a camera file (.cine, .mraw/.cih, .avi)")
+    fps: float | None = opt(None, doc="camera frame rate (Hz); may be omitted when the camera file carries it", gt=0)
+    pixel_size_mm: float = opt(doc="size of one pixel on the glass (mm)", gt=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BeadsSection:
+    diameter_mm: float = opt(doc="bead diameter d (mm)", gt=0)
+    porthole_factor: float | str = opt(1.61, doc="k = rho_real / rho_view, or \"auto\" (k(rho) from the packing simulation)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DrumSection:
+    gap_mm: float = opt(7.0, doc="gap between the glass plates (mm)", gt=0)
+    diameter_mm: float = opt(450.0, doc="drum diameter (mm)", gt=0)
+    omega_rpm: float | None = opt(None, doc="rotation speed (rpm); > 0: the right side rises")
+    centre_px: tuple[float, float] | None = opt(None, doc="drum axis in image pixels [COL, ROW]; may lie outside the frame")
+
+
+@dataclass(frozen=True, kw_only=True)
+class BinariseSection:
+    method: str = opt("auto", doc="auto (Otsu lowered to keep dim beads), otsu, fixed or adaptive",
+                      choices=("auto", "otsu", "fixed", "adaptive"))
+    threshold: float | None = opt(None, doc="grey level for method = fixed (after background removal)", min=0)
+    invert: bool = opt(False, doc="dark particles on a bright background")
+    background_px: int = opt(0, doc="size of the background (top-hat) filter; 0 = 3 x the blob size", min=0)
+    block_px: int = opt(0, doc="adaptive method: neighbourhood size (odd); 0 = 4 x the blob size", min=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LocateSection:
+    method: str = opt("auto", doc="centroid estimator: auto (gaussian below 8 px, disc from 8 px), binary, grey, "
+                                  "gaussian, disc or trackpy",
+                      choices=("auto", "binary", "grey", "gaussian", "disc", "trackpy"))
+    size_px: float = opt(5.0, doc="typical blob (highlight, particle) diameter (px)", gt=0)
+    min_area_px: int = opt(0, doc="smallest blob kept (px); 0 = size_px^2 / 10, at least 2", min=0)
+    max_area_px: int = opt(0, doc="largest blob kept (px); 0 = 4 size_px^2 (not applied by disc)", min=0)
+    noise_px: float = opt(1.0, doc="disc: width (sigma) of the Gaussian noise filter of the band-pass (px); 0 = none",
+                          min=0)
+    crop: bool = opt(True, doc="locate only where the previous window had beads (+ 2 d): skip the empty area "
+                               "above the free surface")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackSection:
+    window: int = opt(10, doc="frames per disjoint tracking window", min=3)
+    min_length: int = opt(5, doc="shortest track kept (frames)", min=2)
+    stride: int = opt(1, doc="use one window in STRIDE", min=1)
+    search_px: float = opt(0.0, doc="largest displacement per frame (px); 0 = d/2 (the paper's f_s d/2)", min=0)
+    tolerance_px: float = opt(0.0, doc="largest distance from the predicted position (px); 0 = d/6", min=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProfileSection:
+    layer_mm: float = opt(0.0, doc="layer width (mm); 0 = one bead diameter", min=0)
+    frame_fraction: float = opt(1.0, doc="fraction of the frames used for the profiles", gt=0, max=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class OutputSection:
+    features: bool = opt(True, doc="store every located bead in /features")
+    tracks: bool = opt(True, doc="store every track point in /tracks")
+
+
+@dataclass(frozen=True, kw_only=True)
+class InterfacesSection:
+    """Whole-drum interface extraction (section V); extended by the drum stage."""
+    burst_frames: int = opt(25, doc="frames per burst of differenced, binarised frames", min=2)
+    bursts: int = opt(20, doc="bursts averaged into H(X), S(X)", min=1)
+    lag_frames: int = opt(0, doc="frame i is compared with frame i - lag_frames; 0 = 8 x sqrt(3 rpm / |omega|) x fps / 250 Hz", min=0)
+    threshold: float = opt(0.0, doc="grey-level change that flags a pixel; 0 = 6 noise sigmas (at least 15 % of a highlight)", min=0)
+    tolerance_px: int = opt(0, doc="compare with the brightest pixel within this distance in the other frame", min=0, max=3)
+    closing_px: int = opt(0, doc="diameter of the dilation-erosion disc (px); 0 = 3 bead diameters", min=0)
+    rim_margin_px: float = opt(0.0, doc="pixels this close to the rim are not analysed; 0 = one bead diameter", min=0)
+    highlight_radius_px: float = opt(0.0, doc="reach of a flagged highlight beyond its bead centre (px); 0 = measured", min=0)
+    compensate_rotation: bool = opt(True, doc="turn frame i - lag back with the drum before differencing")
+    min_bursts: int = opt(0, doc="bursts a profile point needs; 0 = half of them", min=0)
+    smoothing: float | str = opt("gcv", doc="smoothing of H and S for appendix C: \"gcv\" or a penalty weight")
+    max_theta_std_deg: float = opt(3.0, doc="appendix C: points whose slope is less certain than this are not valid (deg)", gt=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ClosureSection:
+    """Where the closure fit takes gamma_dot from (a slice result or a value)."""
+    slice: str | None = opt(None, doc="a slice result (HDF5) giving gamma_dot")
+    gamma_dot_per_s: float | None = opt(None, doc="the shear rate, if no slice result is given", gt=0)
+    slope_tol_deg: float = opt(1.5, doc="slope tolerance of the constant-slope range L_Omega (deg)", gt=0)
+    bin_deg: float = opt(1.0, doc="slope bins of the F1/F2 fit (deg)", gt=0)
+    n_boot: int = opt(1000, doc="bootstrap resamples of the closure intervals", min=10)
+    seed: int = opt(0, doc="bootstrap seed", min=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ViewSection:
+    """One view of a two-half drum scene (``[[views]]``): its frames and its axis position."""
+    frames: str = opt(doc="directory of frames or a multipage TIFF (relative to the config)")
+    centre_px: tuple[float, float] | None = opt(None, doc="drum axis in this view's pixels [COL, ROW]; found from the rim if omitted")
+    name: str = opt("", doc="a label for messages (e.g. left, right)")
+
+
+def scene_views(scene: "Scene") -> list[ViewSection]:
+    """The ``[[views]]`` of a drum scene, validated; empty for a single-view scene."""
+    views = scene.doc.get("views")
+    if views is None:
+        return []
+    where = f"{scene.source}: " if scene.source else ""
+    if not isinstance(views, list) or not views or not all(isinstance(v, dict) for v in views):
+        raise ConfigError(f"{where}[[views]] must be a non-empty array of tables (frames, centre_px)")
+    return [section(ViewSection, v, f"views[{i}]", source=scene.source) for i, v in enumerate(views)]
+
+
+TABLES = {
+    "scene": SceneSection, "beads": BeadsSection, "drum": DrumSection, "binarise": BinariseSection,
+    "locate": LocateSection, "track": TrackSection, "profile": ProfileSection, "output": OutputSection,
+    "interfaces": InterfacesSection, "closure": ClosureSection,
+}
+REQUIRED = {"scene", "beads"}
+EXTRA_TABLES: set[str] = {"truth", "render", "views"}  # read by other stages / the renderer
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scene(ConfigText):
+    """A validated scene config.  ``doc`` is the raw TOML data, ``base`` the config's folder."""
+
+    scene: SceneSection
+    beads: BeadsSection
+    drum: DrumSection
+    binarise: BinariseSection
+    locate: LocateSection
+    track: TrackSection
+    profile: ProfileSection
+    output: OutputSection
+    interfaces: InterfacesSection
+    closure: ClosureSection
+    doc: dict = field(repr=False)
+    base: Path = Path(".")
+    source: str = ""
+
+    @property
+    def frames_path(self) -> Path:
+        p = Path(self.scene.frames)
+        return p if p.is_absolute() else self.base / p
+
+
+def scene_from_doc(doc: dict, base: Path = Path("."), source: str = "") -> Scene:
+    """Validate raw TOML data as a scene."""
+    check_tables(doc, set(TABLES) | EXTRA_TABLES, source=source)
+    for name in REQUIRED:
+        if name not in doc:
+            raise ConfigError(f"{source + ': ' if source else ''}missing table [{name}]")
+    parts = {name: section(cls, doc.get(name), name, source=source) for name, cls in TABLES.items()}
+    pf = parts["beads"].porthole_factor
+    if isinstance(pf, str) and pf != "auto":
+        raise ConfigError(f"{source + ': ' if source else ''}beads.porthole_factor must be a number or \"auto\", got {pf!r}")
+    if isinstance(pf, float) and not pf > 0:
+        raise ConfigError(f"{source + ': ' if source else ''}beads.porthole_factor = {pf} is out of range (must be > 0)")
+    if parts["binarise"].method == "fixed" and parts["binarise"].threshold is None:
+        raise ConfigError(f"{source + ': ' if source else ''}binarise.threshold is required when binarise.method = \"fixed\"")
+    if parts["track"].min_length > parts["track"].window:
+        raise ConfigError(f"{source + ': ' if source else ''}track.min_length must not exceed track.window")
+    if parts["scene"].kind == "drum" and parts["drum"].omega_rpm is not None and parts["drum"].omega_rpm == 0:
+        raise ConfigError(f"{source + ': ' if source else ''}drum.omega_rpm = 0: the drum must turn for a steady surface flow")
+    out = Scene(**parts, doc=doc, base=base, source=source)
+    views = scene_views(out)
+    if views and parts["scene"].kind != "drum":
+        raise ConfigError(f"{source + ': ' if source else ''}[[views]] is for drum scenes (scene.kind = \"drum\")")
+    sm = parts["interfaces"].smoothing
+    if isinstance(sm, str) and sm != "gcv":
+        raise ConfigError(f"{source + ': ' if source else ''}interfaces.smoothing must be \"gcv\" or a number, got {sm!r}")
+    if parts["interfaces"].lag_frames >= parts["interfaces"].burst_frames:
+        raise ConfigError(f"{source + ': ' if source else ''}interfaces.lag_frames must be smaller than interfaces.burst_frames")
+    return out
+
+
+def with_fps(scene: Scene, fps: float) -> Scene:
+    """The same scene with ``scene.fps`` set (from the camera file when the config omits it)."""
+    doc = {k: (dict(v) if isinstance(v, dict) else v) for k, v in scene.doc.items()}
+    doc["scene"]["fps"] = float(fps)
+    return scene_from_doc(doc, scene.base, scene.source)
+
+
+def load_scene(path: str | Path, overrides: list[str] | None = None) -> Scene:
+    """Read, override (``--set``) and validate a scene config file."""
+    path = Path(path)
+    doc = apply_overrides(read_toml(path), overrides)
+    return scene_from_doc(doc, base=path.parent.resolve(), source=str(path))

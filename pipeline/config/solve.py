@@ -1,0 +1,242 @@
+"""The ``drumflow solve`` config: ``[solver]``, ``[bed]``, ``[initial]``, ``[closure]``, ``[drum]``.
+
+A plane problem::
+
+    [solver]
+    problem = "plane"        # "plane", "heap", "drum-steady"
+    length_mm = 500.0
+    cells = 400
+    t_end_s = 2.0
+    cfl = 0.5
+    [bed]
+    theta_deg = 30.0
+    [initial]
+    R_mm = 5.0
+    bump_mm = 2.0
+    bump_width_mm = 50.0
+    [closure]
+    model = "bonamy"
+    gamma_dot_per_s = 34.0
+
+Every table is a frozen dataclass validated key by key (:func:`pipeline.config.schema.section`); the
+``[closure]`` table is the model name plus that model's parameters (:func:`closures.models.make_model`).
+``--set table.key=VALUE`` overrides apply before validation.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.config.schema import ConfigText, apply_overrides, check_tables, opt, read_toml, section
+from pipeline.errors import ConfigError
+
+from closures.models import MODELS, ClosureModel, make_model
+from closures.solver import CFL_LIMIT, LIMITERS, Controller, Grid, Problem, Scheme, Solution, Solver, State, gaussian_bump
+from closures.steady_drum import COUPLINGS, SteadyDrum, solve_steady_drum
+
+PROBLEM_CHOICES = ("plane", "heap", "drum-steady")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SolverSection:
+    problem: str = opt(doc="plane (periodic incline), heap (fed open incline) or drum-steady (forward model)",
+                       choices=PROBLEM_CHOICES)
+    length_mm: float | None = opt(None, doc="length L of the incline (mm); plane and heap", gt=0)
+    cells: int | None = opt(None, doc="number of finite volumes; plane and heap", min=8)
+    t_end_s: float | None = opt(None, doc="final time (s); plane and heap", gt=0)
+    cfl: float = opt(0.45, doc="Courant number; <= 0.5 for order 2, <= 1 for order 1", gt=0)
+    save_every_s: float | None = opt(None, doc="interval between saved states (s); default t_end_s / 100", gt=0)
+    order: int = opt(2, doc="2: MUSCL + SSP-RK2 + Strang; 1: upwind + Euler + Lie (order studies)", choices=(1, 2))
+    limiter: str = opt("minmod", doc="slope limiter of the order-2 reconstruction", choices=tuple(LIMITERS))
+    max_steps: int = opt(10_000_000, doc="refuse to take more time steps than this", min=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BedSection:
+    theta_deg: float | None = opt(None, doc="mean incline theta0 (deg); plane and heap", gt=-90, lt=90)
+    roughness_mm: float = opt(0.0, doc="amplitude of a random bed height, uniform in +-roughness per cell (mm)", min=0)
+    seed: int = opt(0, doc="seed of the random bed", min=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class InitialSection:
+    R_mm: float = opt(0.0, doc="uniform initial layer thickness (mm)", min=0)
+    bump_mm: float = opt(0.0, doc="amplitude of a Gaussian bump added to R (mm); 0 = none", min=0)
+    bump_width_mm: float = opt(50.0, doc="standard deviation of the bump (mm)", gt=0)
+    bump_centre_mm: float | None = opt(None, doc="centre of the bump (mm); default the middle", min=0)
+    q_in_mm2_per_s: float | None = opt(None, doc="heap only: the flux fed at the top (mm^2/s)", min=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class DrumSection:
+    diameter_mm: float = opt(450.0, doc="drum diameter D0 (mm)", gt=0)
+    omega_rpm: float | None = opt(None, doc="rotation speed (rpm), > 0: the right side rises; drum-steady", gt=0)
+    fill: float = opt(0.5, doc="fraction of the drum's area filled with beads (bed and layer)", gt=0, lt=1)
+    n_points: int = opt(2001, doc="points along the steady interface from P to Q", min=11)
+    coupling: str = opt("momentum", doc="Gamma = kappa |Omega| w with kappa = gamma_dot/(2p) (momentum) or 1 (mass)",
+                        choices=COUPLINGS)
+
+
+TABLES = {"solver": SolverSection, "bed": BedSection, "initial": InitialSection, "drum": DrumSection}
+KNOWN_TABLES = set(TABLES) | {"closure"}
+
+
+@dataclass(frozen=True)
+class SolveConfig(ConfigText):
+    """A validated ``drumflow solve`` config; ``doc`` is the TOML data after overrides."""
+
+    solver: SolverSection
+    bed: BedSection
+    initial: InitialSection
+    drum: DrumSection
+    closure: ClosureModel
+    doc: dict = field(repr=False)
+    base: Path = Path(".")
+    source: str = ""
+
+
+def closure_from_table(path: Path, where: str = "") -> dict:
+    """The bonamy model's parameters from a closure table (``drumflow fit``), with the fitted p.
+
+    The table's p (scenario a) and gamma_dot go together: mu and eta are then those fitted with that
+    p (``mu_fitted_p``, ``eta_fitted_p_per_m``).  A table without drum runs (no p) gives the paper's
+    convention: p = gamma_dot / 2 with ``mu`` and ``eta_per_m``.
+    """
+    import math
+
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            if "closures" not in f:
+                raise ConfigError(f"{where}closure.from = {str(path)!r}: not a closure table (no /closures)")
+            a = dict(f["closures"].attrs)
+    except OSError as exc:
+        raise ConfigError(f"{where}closure.from = {str(path)!r}: cannot read it ({exc})") from None
+    num = lambda k: float(a.get(k, math.nan))
+    params = {"model": "bonamy", "gamma_dot_per_s": num("gamma_dot_per_s")}
+    if math.isfinite(num("p_a_per_s")) and math.isfinite(num("mu_fitted_p")):
+        params.update(p_per_s=num("p_a_per_s"), mu=num("mu_fitted_p"), eta_per_m=num("eta_fitted_p_per_m"))
+    else:
+        params.update(mu=num("mu"), eta_per_m=num("eta_per_m"))
+    bad = [k for k, v in params.items() if k != "model" and not math.isfinite(v)]
+    if bad:
+        raise ConfigError(f"{where}closure.from = {str(path)!r}: the table has no value for {bad[0]}")
+    return params
+
+
+def closure_parameters(table: dict | None, base: Path, source: str = "") -> tuple[str, dict]:
+    """The model name and its parameters from a ``[closure]`` table.
+
+    ``model`` names the model (default "bonamy"); the other keys are its parameters.  This is the one
+    place where a ``from = "TABLE.h5"`` key (a closure table from ``drumflow fit``, issue 6) is to be
+    resolved: its fitted values (with the fitted p) would become the parameters that explicit keys
+    then override.  It is not implemented yet and is refused.
+    """
+    where = f"{source}: " if source else ""
+    table = dict(table or {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}[closure] must be a table")
+    if "from" in table:
+        path = table.pop("from")
+        if not isinstance(path, str):
+            raise ConfigError(f"{where}closure.from must be a path (string), got {path!r}")
+        path = Path(path) if Path(path).is_absolute() else base / path
+        table = {**closure_from_table(path, where), **table}  # explicit keys override the table
+    name = table.pop("model", "bonamy")
+    if not isinstance(name, str):
+        raise ConfigError(f"{where}closure.model must be a string, got {name!r}")
+    if name not in MODELS:
+        raise ConfigError(f"{where}closure.model = {name!r} is not one of {', '.join(map(repr, MODELS))}")
+    return name, table
+
+
+def solve_config_from_doc(doc: dict, base: Path = Path("."), source: str = "") -> SolveConfig:
+    """Validate raw TOML data as a solve config (every error names its ``table.key``)."""
+    where = f"{source}: " if source else ""
+    check_tables(doc, KNOWN_TABLES, source=source)
+    if "solver" not in doc:
+        raise ConfigError(f"{where}missing table [solver]")
+    parts = {name: section(cls, doc.get(name), name, source=source) for name, cls in TABLES.items()}
+    name, params = closure_parameters(doc.get("closure"), base, source)
+    model = make_model(name, params, source=source)
+    cfg = SolveConfig(**parts, closure=model, doc=doc, base=base, source=source)
+    _check_problem(cfg, where)
+    return cfg
+
+
+def _check_problem(cfg: SolveConfig, where: str) -> None:
+    s, b, i, d = cfg.solver, cfg.bed, cfg.initial, cfg.drum
+    if s.problem == "drum-steady":
+        if d.omega_rpm is None:
+            raise ConfigError(f"{where}missing required key drum.omega_rpm (problem = \"drum-steady\")")
+        return
+    for key in ("length_mm", "cells", "t_end_s"):
+        if getattr(s, key) is None:
+            raise ConfigError(f"{where}missing required key solver.{key} (problem = \"{s.problem}\")")
+    if b.theta_deg is None:
+        raise ConfigError(f"{where}missing required key bed.theta_deg (problem = \"{s.problem}\")")
+    if s.cfl > CFL_LIMIT[s.order]:
+        raise ConfigError(f"{where}solver.cfl = {s.cfl} is beyond what the order-{s.order} scheme can hold "
+                          f"(must be <= {CFL_LIMIT[s.order]})")
+    if s.save_every_s is not None and s.save_every_s > s.t_end_s:
+        raise ConfigError(f"{where}solver.save_every_s = {s.save_every_s} must not exceed solver.t_end_s = {s.t_end_s}")
+    if s.problem == "heap" and i.q_in_mm2_per_s is None:
+        raise ConfigError(f"{where}missing required key initial.q_in_mm2_per_s (problem = \"heap\")")
+    if s.problem == "plane" and i.q_in_mm2_per_s is not None:
+        raise ConfigError(f"{where}initial.q_in_mm2_per_s is for problem = \"heap\" only")
+    if i.bump_centre_mm is not None and i.bump_centre_mm > s.length_mm:
+        raise ConfigError(f"{where}initial.bump_centre_mm = {i.bump_centre_mm} lies beyond solver.length_mm")
+
+
+def load_solve_config(path: str | Path, overrides: list[str] | None = None) -> SolveConfig:
+    """Read, override (``table.key=VALUE``) and validate a solve config file."""
+    path = Path(path)
+    doc = apply_overrides(read_toml(path), overrides)
+    return solve_config_from_doc(doc, base=path.parent, source=path.name)
+
+
+def initial_bed(cfg: SolveConfig, grid: Grid) -> np.ndarray:
+    """H at t = 0 (mm): flat, plus a seeded random roughness of zero mean if bed.roughness_mm > 0."""
+    H = np.zeros(grid.cells)
+    if cfg.bed.roughness_mm > 0:
+        rng = np.random.default_rng(cfg.bed.seed)
+        H = cfg.bed.roughness_mm * rng.uniform(-1.0, 1.0, grid.cells)
+        H -= H.mean()
+    return H
+
+
+def build_solver(cfg: SolveConfig) -> tuple[Controller, State]:
+    """The controller (solver, output times) and initial state of a plane or heap config."""
+    s, i = cfg.solver, cfg.initial
+    grid = Grid(s.length_mm, s.cells)
+    H0 = initial_bed(cfg, grid)
+    problem = Problem(s.problem, cfg.bed.theta_deg, q_in_mm2_per_s=i.q_in_mm2_per_s or 0.0,
+                      H_foot_mm=float(H0[-1]) if s.problem == "heap" else 0.0)
+    centre = i.bump_centre_mm if i.bump_centre_mm is not None else 0.5 * s.length_mm
+    R0 = i.R_mm + gaussian_bump(grid, i.bump_mm, i.bump_width_mm, centre, problem.periodic)
+    solver = Solver(model=cfg.closure, grid=grid, problem=problem,
+                    scheme=Scheme(order=s.order, limiter=s.limiter, cfl=s.cfl))
+    return Controller(solver, s.t_end_s, s.save_every_s, s.max_steps), State(R0, H0, 0.0)
+
+
+def run_config(cfg: SolveConfig) -> Solution | SteadyDrum:
+    """Solve what the config asks: a Solution (plane, heap) or a SteadyDrum (drum-steady)."""
+    if cfg.solver.problem == "drum-steady":
+        d = cfg.drum
+        return solve_steady_drum(cfg.closure, d.omega_rpm, d.diameter_mm, d.fill, d.n_points, coupling=d.coupling)
+    controller, state = build_solver(cfg)
+    return controller.run(state)
+
+
+def closure_attrs(model: ClosureModel) -> dict:
+    """The model's parameters as HDF5-friendly attributes (defaults resolved: p_per_s is the p used)."""
+    out = {}
+    for key, value in model.keys.items():
+        if value is None and key == "p_per_s":
+            value = float(model.p)
+        if value is not None:
+            out[key] = value
+    return out

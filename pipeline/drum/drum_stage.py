@@ -1,0 +1,376 @@
+"""The drum stage: a whole-drum scene to H(X), S(X), R(x) and the closure relations.
+
+``analyse_drum`` runs, for a scene of ``kind = "drum"``:
+
+1. interfaces (:mod:`pipeline.drum.interfaces`, section V) on each view -- the scene's ``frames``, or
+   each ``[[views]]`` entry of a two-half scene, stitched into one profile over the drum;
+2. appendix C (:func:`closures.geometry.curvilinear`): x(X), theta(X) from a smoothing fit, R(x)
+   along the normal;
+3. the closures (:func:`closures.fitting.fit_drum`): q from the exact integral of eq. 6,
+   scenarios (a) and (b), F/rho from eq. 14, F1/F2 and mu, eta in both conventions, with gamma_dot
+   from ``[closure] slice`` (its ``/slice`` attribute ``gamma_dot_per_s``) or
+   ``[closure] gamma_dot_per_s``.
+
+``write_drum`` writes issue 3's HDF5 layout: ``/interfaces``, ``/interfaces/curvilinear``,
+``/closures``.  The caller (``drumflow run``) writes the root attributes and ``/timing``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from pipeline.errors import ConfigError, InputError
+from pipeline.frames.readahead import ReadAhead
+from pipeline.frames import open_frames
+from pipeline.store.writer import write
+from pipeline.drum.interfaces import ExtractSettings, Profiles, ViewGeometry, check_axis, extract_interfaces, extrapolate_lag, find_axis, fit_lag_bias, frame_stats, frames_used, lag_bias_rms_mm, restore_highlight_offset, stitch
+from pipeline.config.scene import Scene, scene_views
+
+log = logging.getLogger("drumflow")
+
+RPM = 2.0 * math.pi / 60.0
+
+
+@dataclass(frozen=True)
+class ViewResult:
+    """One view: its frames, the axis used (and whether it was found from the rim)."""
+    frames: str
+    centre_px: tuple[float, float]
+    axis_from_rim: bool
+    n_frames: int
+    threshold: float
+    highlight_radius_px: float
+
+
+@dataclass(frozen=True)
+class DrumResult:
+    """Everything the drum stage measured.
+
+    profiles : stitched H(X), S(X) and spreads (:class:`pipeline.drum.interfaces.Profiles`)
+    curv : appendix C profiles (:class:`closures.geometry.Curvilinear`)
+    q_mm2_per_s : exact flow rate along ``curv`` (mm^2/s)
+    closures : :class:`closures.fitting.DrumClosures`
+    views : per-view details; gamma_dot_per_s and where it came from
+    timing : seconds per stage (interfaces, curvilinear, closures)
+    lag_models : per view, the lag-bias model of H(k) (:class:`pipeline.drum.interfaces.LagBiasModel`)
+        behind the zero-lag check
+    """
+    profiles: Profiles
+    curv: object
+    q_mm2_per_s: np.ndarray
+    closures: object
+    views: list[ViewResult]
+    gamma_dot_per_s: float
+    gamma_dot_source: str
+    omega_rpm: float
+    radius_mm: float
+    timing: dict = field(default_factory=dict)
+    lag_models: list = field(default_factory=list)
+
+    def summary(self) -> str:
+        """A few lines for the terminal: what was seen and what was fitted."""
+        p, c, s = self.profiles, self.curv, self.closures.scenarios
+        seen = np.isfinite(p.H_mm) & np.isfinite(p.S_mm)
+        R = c.R_mm[c.valid] if np.any(c.valid) else np.array([np.nan])
+        axes = ", ".join(f"[{v.centre_px[0]:.1f}, {v.centre_px[1]:.1f}]{' (rim)' if v.axis_from_rim else ''}"
+                         for v in self.views)
+        lines = [
+            f"drum: {len(self.views)} view(s), axis {axes}, {p.n_bursts} bursts",
+            f"  H, S seen over X = {np.min(p.X_mm[seen]):.1f} .. {np.max(p.X_mm[seen]):.1f} mm; "
+            f"R up to {np.nanmax(R):.1f} mm; x = 0 at {c.x0_kind} (X = {c.x0_X_mm:.1f}, H = {c.x0_H_mm:.1f} mm)",
+            f"  p_a = {s.p_a_per_s:.2f} +- {s.p_a_per_s_ci95:.2f} /s (rms {s.rms_a_mm:.2f} mm), "
+            f"p_b = {s.p_b_per_s:.2f} +- {s.p_b_per_s_ci95:.2f} /s (rms {s.rms_b_mm:.2f} mm), best: {s.best}",
+        ]
+        m = self.closures.mu_eta
+        lines.append(f"  mu = {m.mu:.3f} +- {m.mu_ci95:.3f}, eta = {m.eta_per_m:.1f} +- {m.eta_per_m_ci95:.1f} /m "
+                     f"(gamma_dot {self.gamma_dot_per_s:g} /s from {self.gamma_dot_source})")
+        return "\n".join(lines)
+
+
+def settings_of(scene: Scene) -> ExtractSettings:
+    """The ``[interfaces]`` table as extraction settings."""
+    i = scene.interfaces
+    return ExtractSettings(burst_frames=i.burst_frames, bursts=i.bursts, lag_frames=i.lag_frames,
+                           threshold=i.threshold, tolerance_px=i.tolerance_px, closing_px=i.closing_px,
+                           rim_margin_px=i.rim_margin_px, compensate_rotation=i.compensate_rotation,
+                           min_bursts=i.min_bursts, highlight_radius_px=i.highlight_radius_px)
+
+
+def omega_of(scene: Scene) -> float:
+    """Signed drum rotation (rpm); missing or zero is an error."""
+    w = scene.drum.omega_rpm
+    if w is None:
+        raise ConfigError(f"{scene.source or 'scene'}: drum.omega_rpm is required for a drum scene")
+    if w == 0:
+        raise ConfigError(f"{scene.source or 'scene'}: drum.omega_rpm = 0: the drum must turn for a steady surface flow")
+    return float(w)
+
+
+def gamma_dot_of(scene: Scene) -> tuple[float, str]:
+    """gamma_dot (1/s) and its source: ``[closure] slice`` (attr /slice gamma_dot_per_s) or the value."""
+    c = scene.closure
+    if c.slice:
+        path = Path(c.slice)
+        path = path if path.is_absolute() else scene.base / path
+        if not path.is_file():
+            raise InputError(f"{path}: closure.slice result not found")
+        try:
+            with h5py.File(path, "r") as f:
+                value = float(f["slice"].attrs["gamma_dot_per_s"])
+        except (OSError, KeyError) as exc:
+            raise InputError(f"{path}: closure.slice has no /slice attribute gamma_dot_per_s ({exc})") from None
+        if not value > 0 or not math.isfinite(value):
+            raise InputError(f"{path}: /slice gamma_dot_per_s = {value} is not a positive shear rate")
+        return value, str(path)
+    if c.gamma_dot_per_s is not None:
+        return float(c.gamma_dot_per_s), "closure.gamma_dot_per_s"
+    raise ConfigError(f"{scene.source or 'scene'}: give closure.slice (a slice result) or closure.gamma_dot_per_s "
+                      "(the force fit needs the shear rate)")
+
+
+def view_list(scene: Scene) -> list[tuple[Path, tuple[float, float] | None, str]]:
+    """(frames path, centre_px or None, label) of each view."""
+    views = scene_views(scene)
+    if not views:
+        return [(scene.frames_path, scene.drum.centre_px, str(scene.frames_path))]
+    out = []
+    for i, v in enumerate(views):
+        p = Path(v.frames)
+        out.append((p if p.is_absolute() else scene.base / p, v.centre_px, v.name or str(p)))
+    return out
+
+
+def analyse_view(path: Path, centre_px, label: str, scene: Scene, omega_rpm: float,
+                 progress: bool, frames=None) -> tuple[Profiles, ViewResult]:
+    """Interfaces of one view; the axis from the rim when not given, checked when given.
+
+    ``frames``: this view's frames already being decoded in order (see
+    :func:`pipeline.run.scene_runner.early_frames`), else they are decoded ahead here.
+    """
+    # the bursts read frames in order: decode them ahead, on two threads (decoding is most of the work)
+    source = frames.source if frames is not None else open_frames(path)  # opened once (it decodes frame 0)
+    settings = settings_of(scene)
+    if frames is not None:  # the frames after the last burst are not decoded
+        frames.set_wanted(np.arange(len(source)) < frames_used(len(source), settings))
+    # the first burst is read twice (the axis check, then the pass): kept, not decoded again
+    src = ReadAhead(source, ahead=12, workers=2, stream=frames, replay=settings.burst_frames)
+    px = scene.scene.pixel_size_mm
+    radius_mm = scene.drum.diameter_mm / 2
+    bead_px = scene.beads.diameter_mm / px
+    mean, spread = frame_stats(src, settings.burst_frames)
+    if centre_px is None:
+        fit = find_axis(mean, spread, radius_mm / px, bead_px, label)
+        centre = fit.centre_px
+        log.info("%s: drum axis from the rim at [%.1f, %.1f] px (rms %.2f px over %.0f deg)",
+                 label, centre[0], centre[1], fit.rms_px, fit.arc_deg)
+    else:
+        centre = (float(centre_px[0]), float(centre_px[1]))
+    geom = ViewGeometry(centre, px, radius_mm, omega_rpm * RPM, scene.scene.fps)
+    # a given axis is checked against the rim while the pass runs (the check takes ~0.2-0.3 s and
+    # the pass waits for the decoding part of the time); its refusal comes first either way
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="axis-check") as pool:
+        checked = pool.submit(check_axis, mean, spread, geom, bead_px, label) if centre_px is not None else None
+        try:
+            prof = extract_interfaces(src, geom, settings, bead_px=bead_px, where=label, progress=progress)
+        finally:
+            if checked is not None:
+                checked.result()  # raises the check's refusal, before any error of the pass
+    info = ViewResult(str(path), centre, centre_px is None, len(src), prof.threshold, prof.highlight_radius_px)
+    return prof, info
+
+
+def block_average(prof: Profiles, block: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Means of X, H, S over blocks of ``block`` columns (about a bead): the samples for appendix C.
+
+    Neighbouring columns of one burst share the same beads, so their errors are correlated over
+    about a bead; one sample per bead keeps the smoothing fit's data-chosen (GCV) smoothing honest
+    (GCV under-smooths correlated noise) and its cost low.  A block needs all its columns seen.
+    """
+    n = len(prof.X_mm) // block
+    if n < 2:
+        return prof.X_mm, prof.H_mm, prof.S_mm
+    cut = n * block
+    X = prof.X_mm[:cut].reshape(n, block).mean(axis=1)
+    H = prof.H_mm[:cut].reshape(n, block).mean(axis=1)  # NaN if any column is unseen
+    S = prof.S_mm[:cut].reshape(n, block).mean(axis=1)
+    return X, H, S
+
+
+def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResult:
+    """Run the drum stage on a validated drum scene (``frames``: the frames of ``scene.frames_path``
+    already being decoded in order, used for that view).
+
+    Raises
+    ------
+    InputError
+        Omega missing or zero, missing gamma_dot, unreadable frames, a rim that does not fit, no
+        flowing layer found, too few points for appendix C or the fits.
+    """
+    if scene.scene.kind != "drum":
+        raise ConfigError(f"{scene.source or 'scene'}: scene.kind must be \"drum\" for the drum stage")
+    omega_rpm = omega_of(scene)
+    gamma_dot, gamma_src = gamma_dot_of(scene)
+    radius_mm = scene.drum.diameter_mm / 2
+    timing: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    views, infos = [], []
+    specs = view_list(scene)
+    for path, centre, label in specs:
+        early = frames if frames is not None and Path(path) == Path(scene.frames_path) else None
+        prof, info = analyse_view(path, centre, label, scene, omega_rpm, progress, early)
+        views.append(prof)
+        infos.append(info)
+    prof = stitch(views, scene.scene.pixel_size_mm)
+    timing["interfaces"] = time.perf_counter() - t0
+    from closures.fitting import fit_drum, flow_rate_exact
+    from closures.geometry import curvilinear
+
+    t0 = time.perf_counter()
+    smoothing = scene.interfaces.smoothing
+    # the rim margin keeps the last interface points a bead or so from the wall: P still counts as seen
+    px = scene.scene.pixel_size_mm
+    margin_mm = scene.interfaces.rim_margin_px * px if scene.interfaces.rim_margin_px > 0 else scene.beads.diameter_mm
+    block = max(1, int(round(scene.beads.diameter_mm / px)))
+
+    def appendix_c(p: Profiles):
+        return curvilinear(*block_average(p, block), radius_mm=radius_mm,
+                           omega_sign=1.0 if omega_rpm > 0 else -1.0, smoothing=smoothing,
+                           wall_tol_mm=margin_mm + 2 * scene.beads.diameter_mm,
+                           max_theta_std_deg=scene.interfaces.max_theta_std_deg)
+
+    curv = appendix_c(prof)
+    # the same with H extrapolated to zero lag: only to check the scenario verdict (fit_drum); per
+    # view, H(2k) - H(k) is replaced by its lag-bias model (beta |Omega| |w| k / fps + c)
+    modelled = [fit_lag_bias(v, exchange_w_on(curv, v.X_mm), omega_rpm * RPM, scene.scene.fps) for v in views]
+    lag_models = [m for _, m in modelled]
+    for (*_, label), m in zip(specs, lag_models):
+        log.info("%s: lag bias of H(k): %.2f |Omega| |w| k / fps %+.2f mm (rms %.2f mm about the model, "
+                 "%d columns)", label, m.beta, m.offset_mm, m.resid_rms_mm, m.n_columns)
+    prof0, curv0 = extrapolate_lag(stitch([v for v, _ in modelled], scene.scene.pixel_size_mm)), None
+    curv0_no_reach = None
+    if prof0 is not None:
+        try:
+            curv0 = appendix_c(prof0)
+        except InputError as exc:
+            log.warning("the profile extrapolated to zero lag has no appendix C profile (%s)", exc)
+    if curv0 is not None:
+        # the same without H's highlight-reach correction: the other end of that systematic, for
+        # the sign test of the zero-lag check (closures.fitting.check_zero_lag; docs/drum.md, sixth pass)
+        try:
+            curv0_no_reach = appendix_c(extrapolate_lag(stitch(
+                [restore_highlight_offset(v) for v, _ in modelled], scene.scene.pixel_size_mm)))
+        except InputError as exc:
+            log.warning("the zero-lag profile without the highlight-reach correction has no appendix C "
+                        "profile (%s)", exc)
+    q = flow_rate_exact(curv.X_mm, curv.H_mm, omega_rpm * RPM, radius_mm)
+    timing["curvilinear"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    c = scene.closure
+    closures = fit_drum(curv, omega_rpm, radius_mm, gamma_dot, slope_tol_deg=c.slope_tol_deg,
+                        bin_deg=c.bin_deg, n_boot=c.n_boot, seed=c.seed, curv_zero_lag=curv0,
+                        R_sys_zero_lag_mm=zero_lag_sys_mm(lag_models), curv_zero_lag_no_reach=curv0_no_reach)
+    if prof0 is not None and curv0 is None and closures.scenarios.best != "undecided":
+        closures = dataclasses.replace(
+            closures, best_single_lag=closures.scenarios.best, scenarios=dataclasses.replace(
+                closures.scenarios, best="undecided",
+                reason="the profile extrapolated to zero lag could not be analysed: no check of the verdict"))
+    timing["closures"] = time.perf_counter() - t0
+    return DrumResult(profiles=prof, curv=curv, q_mm2_per_s=q, closures=closures, views=infos,
+                      gamma_dot_per_s=gamma_dot, gamma_dot_source=gamma_src, omega_rpm=omega_rpm,
+                      radius_mm=radius_mm, timing=timing, lag_models=lag_models)
+
+
+def zero_lag_sys_mm(models) -> float:
+    """The systematic error stated for the zero-lag profile's R (mm): the largest rms of
+    H(2k) - H(k) about its lag-bias model over the views (0 when no model was fitted).  What the
+    first-order model does not describe of the measured lag difference is taken as a smooth error
+    of the extrapolated H, and so of R, in the scenario test (conservative: it includes the
+    random part of the difference)."""
+    r = [m.resid_rms_mm for m in models if math.isfinite(m.resid_rms_mm)]
+    return max(r) if r else 0.0
+
+
+def exchange_w_on(curv, X_mm: np.ndarray) -> np.ndarray:
+    """w = X cos(theta) + H sin(theta) (mm, :func:`closures.fitting.exchange_w_mm`) of the appendix C
+    profile, interpolated linearly onto the abscissae ``X_mm`` (NaN outside the profile)."""
+    from closures.fitting import exchange_w_mm
+
+    w = exchange_w_mm(curv.X_mm, curv.H_mm, curv.theta_rad, curv.omega_sign)
+    ok = np.isfinite(w) & np.isfinite(curv.X_mm)
+    if ok.sum() < 2:
+        return np.full(np.shape(X_mm), np.nan)
+    order = np.argsort(curv.X_mm[ok])
+    return np.interp(X_mm, curv.X_mm[ok][order], w[ok][order], left=np.nan, right=np.nan)
+
+
+def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
+    """Write issue 3's layout; return the groups written.
+
+    ``/interfaces``: X_mm, H_mm, S_mm, H_std_mm, S_std_mm (one length, NaN where not seen), attrs
+    n_bursts, omega_rpm, radius_mm, lag_frames, lag2_frames, H_lag_bias_rms_mm (rms of
+    H(2k) - H(k)), H_zero_lag_mm (2 H(k) - H(2k)) when extracted, and per view its frames, centre_px, axis_from_rim, threshold,
+    highlight_radius_px, and the lag-bias model lag_bias_beta, lag_bias_offset_mm, lag_bias_resid_rms_mm.  ``/interfaces/curvilinear``: x_mm, X_mm, H_mm, theta_deg, R_mm,
+    q_mm2_per_s, valid; attrs x0_X_mm, x0_H_mm, x0_kind.  ``/closures``: see
+    :func:`closures.fitting.write_closures`, plus gamma_dot_source.
+    """
+    from closures.fitting import write_closures
+    from closures.geometry import write_curvilinear
+
+    p = result.profiles
+    g = f.create_group("interfaces")
+    write(g, "X_mm", p.X_mm, "mm")
+    write(g, "H_mm", p.H_mm, "mm")
+    write(g, "S_mm", p.S_mm, "mm")
+    write(g, "H_std_mm", p.H_std_mm, "mm")
+    write(g, "S_std_mm", p.S_std_mm, "mm")
+    g.attrs["n_bursts"] = p.n_bursts
+    g.attrs["omega_rpm"] = result.omega_rpm
+    g.attrs["radius_mm"] = result.radius_mm
+    g.attrs["n_views"] = len(result.views)
+    g.attrs["lag_frames"] = p.lag_frames
+    g.attrs["lag2_frames"] = p.lag2_frames  # 0: no second lag (no zero-lag check)
+    g.attrs["H_lag_bias_rms_mm"] = lag_bias_rms_mm(p)
+    if p.H_lag2_mm is not None:
+        write(g, "H_zero_lag_mm", 2.0 * p.H_mm - p.H_lag2_mm, "mm")
+    for i, v in enumerate(result.views):
+        g.attrs[f"view{i}_frames"] = v.frames
+        g.attrs[f"view{i}_centre_px"] = np.asarray(v.centre_px)
+        g.attrs[f"view{i}_axis_from_rim"] = v.axis_from_rim
+        g.attrs[f"view{i}_threshold"] = v.threshold
+        g.attrs[f"view{i}_highlight_radius_px"] = v.highlight_radius_px
+    for i, m in enumerate(result.lag_models):  # the lag-bias model behind the zero-lag check
+        g.attrs[f"view{i}_lag_bias_beta"] = m.beta
+        g.attrs[f"view{i}_lag_bias_offset_mm"] = m.offset_mm
+        g.attrs[f"view{i}_lag_bias_resid_rms_mm"] = m.resid_rms_mm
+    gc = g.create_group("curvilinear")
+    write_curvilinear(gc, result.curv, result.q_mm2_per_s)
+    gcl = f.create_group("closures")
+    write_closures(gcl, result.closures)
+    gcl.attrs["gamma_dot_source"] = result.gamma_dot_source
+    return ["interfaces", "interfaces/curvilinear", "closures"]
+
+
+def warm_up() -> None:
+    """Run the drum stage's compiled kernels once on tiny uint8 frames (compiling or loading them),
+    so that processes started side by side (``drumflow batch``) find them cached instead of
+    compiling them all at once."""
+    from pipeline.drum.interfaces import compare_pieces, turn
+
+    rng = np.random.default_rng(0)
+    prev, cur = (rng.integers(0, 255, (24, 32), dtype=np.uint8) for _ in range(2))
+    c, s = math.cos(0.01), math.sin(0.01)
+    turned = np.array([[c, -s, 0.5], [s, c, -0.5]])
+    back = np.array([[c, s, -0.5], [-s, c, 0.5]])
+    flags = np.zeros(prev.shape, np.uint8)
+    compare_pieces(prev, cur, [(0, 24, 0, 32, [turned, back])], np.full(256, 20, np.uint8), None, flags)
+    turn(cur, turned, (32, 24))

@@ -1,0 +1,316 @@
+"""Run one scene end to end and write its HDF5 output (used by ``drumflow run`` and ``batch``).
+
+Speed: a run starts decoding its frames (:func:`early_frames`, a forked child) before it imports
+the analysis (h5py, scipy.special for a slice, the compiled kernels: :mod:`pipeline.aot`), so on
+two cores the decoding and the start-up overlap, and then the decoding and the analysis.
+"""
+from __future__ import annotations
+
+import dataclasses
+import gc
+import logging
+import time
+from pathlib import Path
+
+from pipeline.errors import InputError
+from pipeline.frames.readahead import ForkedDecoder, Prefetcher, decode_workers, frames_ahead, prefetch
+from pipeline.frames import open_frames
+from pipeline.config.scene import Scene, scene_views
+
+log = logging.getLogger("drumflow")
+
+
+PREFETCH_MIN_FRAMES = 24  # below this, decoding ahead gains nothing (once the analysis is imported)
+
+
+def frame_stream(source, progress: bool, desc: str, wanted=None):
+    """The source's frames in order, decoded ahead in a thread for all but tiny movies; frames not
+    ``wanted`` are not decoded (None in their place).  ``source`` may be a running :class:`Prefetcher`
+    or :class:`ForkedDecoder`."""
+    if isinstance(source, (Prefetcher, ForkedDecoder)):
+        if wanted is not None:
+            source.set_wanted(wanted)
+        frames = source
+    elif len(source) >= PREFETCH_MIN_FRAMES or wanted is not None:
+        frames = prefetch(source, wanted=wanted)
+    else:
+        frames = iter(source)
+    if not progress:
+        return frames
+    from tqdm import tqdm
+
+    return iter(tqdm(frames, total=len(source), desc=desc, unit="frame", leave=False))
+
+
+LOCATE_THREADS = 2  # threads locating the frames of a run (the machine's two cores)
+
+
+def locate_threads_for(frames) -> int:
+    """Threads to locate a run's frames in: one beside a forked decoder, which keeps the other core
+    busy (a second thread only added ~0.17 s of CPU to a 1000-frame run, at no gain in its wall
+    time), else :data:`LOCATE_THREADS`."""
+    return 1 if isinstance(frames, ForkedDecoder) else LOCATE_THREADS
+
+
+def run_settings(settings, locate_threads: int):
+    """``settings`` (a :class:`pipeline.slice.slice_stage.SliceSettings`) with ``locate_threads``: how many threads
+    :func:`pipeline.slice.slice_stage.locate_frames` locates the frames in (the results do not depend on it)."""
+    return dataclasses.replace(settings, locate_threads=locate_threads)
+
+
+def early_frames(scene: Scene) -> Prefetcher | ForkedDecoder | None:
+    """Start decoding a scene's frames now, in the background (None for a drum scene of several
+    views, whose frames are read view by view).
+
+    Called before the analysis is imported, so that the decoding overlaps the start-up: in a forked
+    child process for a directory of images (:class:`pipeline.frames.readahead.ForkedDecoder`: the imports
+    would starve decoding threads of the GIL), else in threads.  At most
+    :data:`pipeline.frames.readahead.AHEAD_BUDGET_MB` of decoded frames are held; the caller closes it.
+    """
+    if scene.scene.kind == "drum" and scene_views(scene):
+        return None
+    source = open_frames(scene.frames_path)
+    if ForkedDecoder.usable(source):
+        return ForkedDecoder(source, ahead=frames_ahead(source))
+    return Prefetcher(source, ahead=frames_ahead(source), workers=decode_workers(source))
+
+
+def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previous: Path | None = None,
+              frames: Prefetcher | ForkedDecoder | None = None,
+              locate_threads: int = 1) -> tuple[list[str], dict, str]:
+    """Analyse a slice scene into the open HDF5 file ``f``; returns (groups, timing, summary).
+
+    With ``steps`` from :func:`pipeline.run.planner.plan` saying ``track: reuse``, the tracks, features and
+    centre histogram are taken from ``previous`` instead of the frames.  ``frames``: the scene's
+    frames already being decoded (:func:`early_frames`); ``locate_threads``: threads locating them.
+    """
+    import h5py
+
+    from pipeline.store.writer import ColumnWriter
+    from pipeline.slice.slice_stage import analyse_slice, analyse_tracking, read_tracking, slice_settings, write_slice, write_tracking
+
+    settings = run_settings(slice_settings(scene), locate_threads)
+    actions = {s.stage: s.action for s in steps or []}
+    groups: list[str] = []
+    t0 = time.perf_counter()
+    if actions.get("track") == "reuse":
+        with h5py.File(previous, "r") as old:
+            tracking = read_tracking(old)
+            for name, wanted in (("features", scene.output.features), ("tracks", scene.output.tracks)):
+                if wanted:
+                    old.copy(old[name], f, name)
+                    groups.append(name)
+        res = analyse_tracking(tracking, settings)
+    else:
+        source = frames.source if frames is not None else open_frames(scene.frames_path)
+        if len(source) < settings.link.min_length:
+            raise InputError(f"{scene.frames_path}: {len(source)} frames, too few to track "
+                             f"(a track needs {settings.link.min_length})")
+        fsink = tsink = None
+        writers = []
+        if scene.output.features:
+            fw = ColumnWriter(f.create_group("features"), {"frame": ("i4", "1"), "x_px": ("f4", "px"),
+                                                           "y_px": ("f4", "px")})
+            fsink = fw.append
+            writers.append(fw)
+            groups.append("features")
+        if scene.output.tracks:
+            tw = ColumnWriter(f.create_group("tracks"), {"frame": ("i4", "1"), "x_px": ("f4", "px"),
+                                                         "y_px": ("f4", "px"), "track": ("i8", "1")})
+            tsink = tw.append
+            writers.append(tw)
+            groups.append("tracks")
+        from pipeline.slice.slice_stage import needed_frames
+
+        wanted = needed_frames(len(source), settings)
+        res = analyse_slice(frame_stream(frames if frames is not None else source, progress, "slice",
+                                         None if wanted.all() else wanted),
+                            source.shape, settings, fsink, tsink)
+        for writer in writers:
+            writer.flush()
+    wall = time.perf_counter() - t0
+    groups += write_slice(f, res, settings)
+    write_tracking(f, res.tracking)
+    o, fit = res.orientation, res.fit
+    summary = (f"theta = {o.theta_deg:.2f} +- {o.theta_deg_ci95:.2f} deg (flow_direction {o.flow_direction:+d})\n"
+               f"gamma_dot = {fit.gamma_dot_per_s:.2f} +- {fit.gamma_dot_per_s_ci95:.2f} 1/s\n"
+               f"R = {fit.R_mm:.2f} +- {fit.R_mm_ci95:.2f} mm\n"
+               f"lambda_creep = {fit.lambda_creep_mm:.2f} +- {fit.lambda_creep_mm_ci95:.2f} mm "
+               f"(creep floor {fit.creep_floor_mm_per_s:.3f} mm/s)\n"
+               f"{res.n_tracks} tracks over {res.n_frames} frames, {res.n_frames / wall:.0f} frames/s")
+    if not res.steady:
+        log.warning(f"warning: the profiles of the two halves of the movie disagree (chi-square p = {res.steady_p:.2g}): "
+                    "the flow may not be steady")
+    return groups, res.timing, summary
+
+
+def write_stages(f, steps: list, timing: dict) -> None:
+    """Record each stage's action, settings hash and seconds in ``/stages/<name>``."""
+    g = f.create_group("stages")
+    for s in steps:
+        if s.action == "skip":
+            continue
+        sg = g.create_group(s.stage)
+        sg.attrs["settings_hash"] = s.settings_hash
+        sg.attrs["action"] = s.action
+        sg.attrs["reason"] = s.reason
+
+
+def warm_up(kinds: set[str]) -> None:
+    """Run each kind's compiled kernels once on a tiny input (building, compiling or loading them:
+    :mod:`pipeline.aot`)."""
+    import numpy as np
+
+    if "slice" in kinds:  # imported per kind: a drum run needs none of the slice's modules (scipy.special)
+        from pipeline.slice.link import LinkSettings, link_window
+        from pipeline.config.scene import scene_from_doc
+        from pipeline.slice.slice_stage import locate_frame, slice_settings
+
+        yy, xx = np.mgrid[0:64, 0:64]
+        img = np.zeros((64, 64))
+        for cx, cy in ((20.3, 20.7), (40.2, 30.1), (25.5, 45.5)):
+            img += 150 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * 1.35 ** 2))
+        frame = (img + 15).astype(np.uint8)
+        scene = scene_from_doc({"scene": {"kind": "slice", "fps": 1000.0, "pixel_size_mm": 0.227},
+                                "beads": {"diameter_mm": 3.0}})
+        feats = locate_frame(frame, slice_settings(scene))
+        pts = np.stack([feats.x_px, feats.y_px], 1)
+        link_window([pts + [k, 0] for k in range(10)], LinkSettings())
+    if "drum" in kinds:
+        try:
+            from pipeline.drum.drum_stage import warm_up as drum_warm_up
+        except ImportError:
+            return
+        drum_warm_up()
+
+
+def settle_start_up(kind: str | None) -> None:
+    """End a quiet start-up: load the compiled kernels of a ``kind`` ("slice" or "drum") scene
+    (:func:`warm_up`; None: a run that reads no frames needs none), then freeze every object made
+    so far out of the garbage collector's sight (``gc.freeze``) and turn the collector on.
+    Nothing to do when the collector is on.
+
+    ``drumflow run`` starts with the collector off (:data:`pipeline.cli.main.QUIET_START`): the imports
+    make objects that live as long as the process (~75 000 with the kernels compiled ahead of time;
+    ~1e6 where numba's JIT loads them, whose collections cost ~0.1 s).  Frozen, they are never
+    scanned again; what the analysis makes afterwards is collected as usual, so memory stays flat
+    however long the movie.
+    """
+    if gc.isenabled():
+        return
+    warm_up({kind} if kind else set())
+    gc.freeze()
+    gc.enable()
+
+
+def resolve_fps(scene: Scene, source=None) -> tuple[Scene, str]:
+    """Fill ``scene.fps`` from the camera file when the config omits it; returns (scene, "config"|"file").
+
+    ``source``: the scene's frame source if already open."""
+    from pipeline.config.scene import with_fps
+
+    if scene.scene.fps is not None:
+        return scene, "config"
+    source = source if source is not None else open_frames(scene.frames_path)
+    fps = getattr(source, "fps", None)
+    if not fps:
+        raise InputError(f"scene.fps is not set and {scene.frames_path} carries no frame rate: give [scene] fps")
+    return with_fps(scene, fps), "file"
+
+
+def write_frames_info(f, scene: Scene, fps_source: str, source=None) -> None:
+    """``/frames``: the frame rate used and where it came from, and the file's own time stamps if any
+    (``source``: the scene's frame source if already open)."""
+    from pipeline.store.writer import write
+
+    g = f.create_group("frames")
+    g.attrs["fps"] = float(scene.scene.fps)
+    g.attrs["fps_source"] = fps_source
+    try:
+        source = source if source is not None else open_frames(scene.frames_path)
+    except InputError:
+        return
+    g.attrs["n_frames"] = len(source)
+    stamps = getattr(source, "timestamps_s", None)
+    if stamps is not None:
+        write(g, "timestamps_s", stamps, "s")
+
+
+def analyse_into(scene: Scene, f, *, progress: bool = False, steps: list | None = None,
+                 previous: Path | None = None, frames: Prefetcher | ForkedDecoder | None = None,
+                 locate_threads: int = 1) -> str:
+    """Analyse ``scene`` into the open (writable) HDF5 file ``f``; returns the summary text.
+
+    ``steps`` is the plan (:func:`pipeline.run.planner.plan`); ``previous`` the output whose reusable stages
+    it names.  The file may be on disk or in memory (batch workers return the bytes to the parent).
+    ``frames``: the scene's frames already being decoded (:func:`early_frames`); the caller closes it.
+    ``locate_threads``: threads locating a slice's frames (1 where processes run scenes side by side).
+    """
+    from pipeline.store.writer import write_root_attrs
+    from pipeline.run.planner import plan
+
+    source = frames.source if frames is not None else None
+    scene, fps_source = resolve_fps(scene, source)
+    steps = steps if steps is not None else plan(scene, Path("/nonexistent"), update=False)
+    if scene.scene.kind == "slice":
+        groups, timing, summary = run_slice(scene, f, progress, steps, previous, frames, locate_threads)
+    else:
+        from pipeline.drum.drum_stage import analyse_drum, write_drum
+
+        result = analyse_drum(scene, progress=progress, frames=frames)
+        groups = write_drum(f, result)
+        timing = dict(result.timing)
+        summary = result.summary() if hasattr(result, "summary") else "drum scene analysed"
+    t = f.create_group("timing")
+    for k, v in timing.items():
+        t.attrs[k] = float(v)
+    t.attrs["units"] = "s"
+    groups.append("timing")
+    if scene.scene.kind == "slice":
+        write_frames_info(f, scene, fps_source, source)
+        groups.append("frames")
+    write_stages(f, steps, timing)
+    write_root_attrs(f, config_text=scene.text, config_hash=scene.hash, source=str(scene.frames_path),
+                     products=groups)
+    return summary
+
+
+def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: bool = False,
+              update: bool = False) -> str:
+    """Analyse ``scene`` and write ``out`` atomically; returns the printed summary.
+
+    ``update``: reuse the stages of an existing ``out`` whose inputs and settings are unchanged
+    (the file is still rewritten atomically).  A scene's frames are decoded from the start
+    (:func:`early_frames`), and a slice's located in :func:`locate_threads_for` threads.
+    """
+    from pipeline.store.writer import check_target
+
+    out = Path(out)
+    update = update and out.exists()
+    if not update:
+        out = check_target(out, force)
+    # decode from now on, while the analysis is imported (an update may reuse the frames' stage)
+    frames = None if update else early_frames(scene)
+    try:
+        from pipeline.store.writer import atomic_h5
+        from pipeline.run.planner import FRAME_STAGES, plan
+
+        steps = plan(scene, out, update)
+        if update:
+            force = True
+            if all(s.action in ("reuse", "skip") for s in steps):
+                return f"{out}: up to date (nothing to recompute)"
+            if any(s.stage == "track" and s.action == "run" for s in steps):
+                frames = early_frames(scene)
+        out = check_target(out, force)
+        # kernels only for the stages that read frames: an --update of the fits loads none (~0.3 s)
+        reads_frames = any(s.action == "run" and s.stage in FRAME_STAGES for s in steps)
+        settle_start_up(scene.scene.kind if reads_frames else None)
+        with atomic_h5(out, force) as f:
+            summary = analyse_into(scene, f, progress=progress, steps=steps, previous=out if update else None,
+                                   frames=frames, locate_threads=locate_threads_for(frames))
+    finally:
+        if frames is not None:
+            frames.close()
+    reused = [s.stage for s in steps if s.action == "reuse"]
+    return summary + (f"\nreused: {', '.join(reused)}" if reused else "") + f"\nwritten {out}"

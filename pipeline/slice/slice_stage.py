@@ -1,0 +1,464 @@
+"""The elementary-slice analysis (section IV and appendix B): frames to profiles and fit.
+
+Stages (see :mod:`pipeline.run.stages`):
+
+    frames   -> the frame source, streamed
+    locate   -> binarise and locate each frame (Features per frame), streamed
+    track    -> link disjoint windows of frames; per-window track summaries, a histogram of bead
+                centres for the volume fraction; optional sinks store /features and /tracks
+    orient   -> theta and the flow direction from the mean velocity
+    profile  -> free surface, layer profiles (velocity, volume fraction), steadiness
+    fit      -> gamma_dot, R, lambda_creep
+
+Memory is flat in the movie's length: frames are read one at a time, features live for one window,
+and what is kept per frame is a fixed-size histogram plus a few numbers per track.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+
+from pipeline.slice.binarise import BinariseSettings, binarise
+from pipeline.errors import InputError
+from pipeline.slice.fastlocate import add_centres, fast_locate, supports as fast_supports
+from pipeline.slice.link import LinkSettings, link_window
+from pipeline.slice.locate import Features, LocateSettings, choose_method, locate
+from pipeline.slice.orient import Orientation, orientation, to_flow, velocity_to_flow, view_polygon
+from pipeline.slice.profiles import Profile, build_profile, free_surface, layer_edges
+from pipeline.run.stages import Clock, Stage, run_stages, timed
+from pipeline.config.scene import Scene
+from pipeline.slice.slice_fit import SliceFit, fit_slice, halves_agree
+
+HIST_OVERSAMPLE = 4  # bead-centre histogram cells per pixel
+
+
+@dataclass(frozen=True)
+class SliceSettings:
+    """Every setting of the slice analysis, derived from a scene."""
+
+    binarise: BinariseSettings
+    locate: LocateSettings
+    link: LinkSettings
+    stride: int
+    fps: float
+    pixel_size_mm: float
+    diameter_mm: float
+    gap_mm: float
+    layer_mm: float
+    porthole: float | str
+    frame_fraction: float
+    omega_rpm: float | None
+    centre_px: tuple[float, float] | None
+    crop: bool = True
+    locate_threads: int = 1  # threads locate_frames locates in (a run option; results do not depend on it)
+
+
+def slice_settings(scene: Scene) -> SliceSettings:
+    """Resolve the scene's defaults (sizes in pixels from the bead diameter and blob size)."""
+    d_px = scene.beads.diameter_mm / scene.scene.pixel_size_mm
+    size = scene.locate.size_px
+    b = scene.binarise
+    bs = BinariseSettings(method=b.method, threshold=b.threshold, invert=b.invert,
+                          background_px=b.background_px or int(round(3 * size)),
+                          block_px=b.block_px or int(round(4 * size)) | 1)
+    loc = scene.locate
+    ls = LocateSettings(method=choose_method(loc.method, size), size_px=size, noise_px=loc.noise_px,
+                        min_area_px=loc.min_area_px or max(2, int(size * size / 10)),
+                        max_area_px=loc.max_area_px or int(4 * size * size))
+    t = scene.track
+    lk = LinkSettings(window=t.window, min_length=t.min_length, search_px=t.search_px or d_px / 2,
+                      tolerance_px=t.tolerance_px or d_px / 6)
+    return SliceSettings(bs, ls, lk, t.stride, scene.scene.fps, scene.scene.pixel_size_mm, scene.beads.diameter_mm,
+                         scene.drum.gap_mm, scene.profile.layer_mm or scene.beads.diameter_mm,
+                         scene.beads.porthole_factor, scene.profile.frame_fraction, scene.drum.omega_rpm,
+                         scene.drum.centre_px, scene.locate.crop)
+
+
+def locate_frame(frame: np.ndarray, settings: SliceSettings, row_spans: np.ndarray | None = None) -> Features:
+    """Binarise and locate one frame.
+
+    The ``gaussian`` estimator with an automatic, Otsu or fixed threshold runs on the numba fast
+    path (:func:`pipeline.slice.fastlocate.fast_locate`: the same estimator and blob rules, ~0.4 ms per
+    480 x 234 frame of 400 beads); every other setting on :func:`pipeline.slice.binarise.binarise` +
+    :func:`pipeline.slice.locate.locate`.  ``row_spans`` ((rows, 2) columns [lo, hi) per row, from
+    :func:`pipeline.slice.fastlocate.crop_spans`) crops the fast path to the area holding beads.
+    """
+    if fast_supports(settings.binarise, settings.locate):
+        return fast_locate(frame, settings.binarise, settings.locate, row_spans)
+    mask, signal = binarise(frame, settings.binarise)
+    return locate(mask, signal, settings.locate)
+
+
+@dataclass
+class Tracking:
+    """What the track stage keeps: per-window track summaries and the bead-centre histogram."""
+
+    windows: dict[str, np.ndarray]
+    histogram: np.ndarray          # (rows * 4, cols * 4) counts of bead centres
+    n_frames: int                  # frames read
+    n_frames_located: int          # frames that went into the histogram
+    n_features: int
+    shape: tuple[int, int]
+
+
+def frames_of_windows(n: int, window: int, stride: int) -> np.ndarray:
+    """Boolean (n,) of the frames that belong to the windows used (one window in ``stride``)."""
+    k = np.arange(n)
+    return (k // window) % stride == 0
+
+
+def track_frames(features: Iterable[tuple[int, Features | None]], shape: tuple[int, int], settings: SliceSettings,
+                 feature_sink: Callable | None = None, track_sink: Callable | None = None) -> Tracking:
+    """Link the located frames window by window.
+
+    Only one window in ``settings.stride`` is linked (:func:`frames_of_windows`); the bead-centre
+    histogram takes the frames of one window in ``round(1 / settings.frame_fraction)``, so that with
+    the same stride and fraction the same frames serve both, and the others need not be located.
+
+    Parameters
+    ----------
+    features : iterable of (frame index, Features), in order
+        Features may be None for a frame neither use needs (not located: it is only counted).
+    shape : (rows, cols) of the frames
+    feature_sink, track_sink : optional callables receiving columns (frame, x_px, y_px[, track]) to store
+    """
+    w = settings.link.window
+    stride = max(1, int(settings.stride))
+    rows, cols = shape
+    hist = np.zeros((rows * HIST_OVERSAMPLE, cols * HIST_OVERSAMPLE), np.float32)
+    parts: list[dict[str, np.ndarray]] = []
+    buf: list[np.ndarray] = []
+    buf_start = 0
+    n_frames = n_feat = n_hist = 0
+    next_track = 0
+    hist_every = max(1, int(round(1 / settings.frame_fraction)))
+
+    def flush() -> None:
+        nonlocal next_track
+        if len(buf) < settings.link.min_length:
+            return
+        wt = link_window(buf, settings.link, buf_start)
+        if len(wt.members):
+            parts.append(wt.summary)
+            if track_sink is not None:
+                on = wt.members >= 0
+                tid, k = np.nonzero(on)
+                offsets = np.concatenate([[0], np.cumsum([len(b) for b in buf])])
+                pts = np.concatenate(buf)[offsets[k] + wt.members[on]]
+                track_sink(frame=(buf_start + k).astype(np.int32), x_px=pts[:, 0], y_px=pts[:, 1],
+                           track=(next_track + tid).astype(np.int64))
+            next_track += len(wt.members)
+
+    for k, f in features:
+        n_frames += 1
+        linked = (k // w) % stride == 0
+        if k // w != buf_start // w or (k - buf_start) >= w:
+            flush()
+            buf, buf_start = [], k
+        if f is None:
+            if linked:  # a gap: link the frames before it, not across it
+                flush()
+                buf, buf_start = [], k + 1
+            continue
+        if len(f) == 0:
+            raise InputError(f"frame {k}: no beads found (check the frames, --invert, or the threshold)")
+        n_feat += len(f)
+        if feature_sink is not None:
+            feature_sink(frame=np.full(len(f), k, np.int32), x_px=f.x_px, y_px=f.y_px)
+        if (k // w) % hist_every == 0:
+            n_hist += 1
+            add_centres(hist, f.x_px, f.y_px, HIST_OVERSAMPLE)
+        if linked:
+            buf.append(np.stack([f.x_px, f.y_px], 1))
+    flush()
+    if not parts:
+        raise InputError("no bead could be tracked over the minimum track length (too few frames, or beads move "
+                         "more than half a diameter per frame?)")
+    windows = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    return Tracking(windows, hist, n_frames, n_hist, n_feat, shape)
+
+
+def centre_histogram(points: Iterable[np.ndarray], shape: tuple[int, int]) -> tuple[np.ndarray, int]:
+    """Histogram (rows * 4, cols * 4) of bead centres (x, y) over frames; returns it and the frame count."""
+    rows, cols = shape
+    hist = np.zeros((rows * HIST_OVERSAMPLE, cols * HIST_OVERSAMPLE), np.float32)
+    n = 0
+    for pts in points:
+        n += 1
+        hc = np.clip(((pts[:, 0] + 0.5) * HIST_OVERSAMPLE).astype(np.int64), 0, hist.shape[1] - 1)
+        hr = np.clip(((pts[:, 1] + 0.5) * HIST_OVERSAMPLE).astype(np.int64), 0, hist.shape[0] - 1)
+        np.add.at(hist, (hr, hc), 1.0)
+    return hist, n
+
+
+def tracking_from(windows: dict[str, np.ndarray], points: list[np.ndarray], shape: tuple[int, int]) -> Tracking:
+    """A :class:`Tracking` from track summaries and per-frame centres made elsewhere (e.g. by a peer tracker)."""
+    hist, n = centre_histogram(points, shape)
+    return Tracking(windows, hist, n, n, int(sum(len(p) for p in points)), shape)
+
+
+def analyse_tracking(tracking: Tracking, settings: SliceSettings) -> SliceResult:
+    """Orient, profile and fit a :class:`Tracking` (the stages after ``track``)."""
+    clock = Clock()
+    stages = slice_stages(settings)[1:]
+    out, clock = run_stages(stages, {"tracking": tracking}, clock)
+    return result_of(out, clock)
+
+
+def result_of(out: dict, clock: Clock) -> "SliceResult":
+    tr: Tracking = out["tracking"]
+    agree, p = out["steady"]
+    return SliceResult(out["orientation"], out["fit"], out["profile"], agree, p, out["z_surface_mm"],
+                       int(len(tr.windows["length"])), tr.n_frames, out["windows"], dict(clock.seconds), tr)
+
+
+def histogram_points(hist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cell centres (x_px, y_px) and counts of the non-empty cells of a bead-centre histogram."""
+    r, c = np.nonzero(hist)
+    return (c + 0.5) / HIST_OVERSAMPLE - 0.5, (r + 0.5) / HIST_OVERSAMPLE - 0.5, hist[r, c]
+
+
+def rotation_velocity_x(x_px: np.ndarray, y_px: np.ndarray, o: Orientation, settings: SliceSettings) -> np.ndarray | None:
+    """The bed's rigid-rotation velocity along the flow (mm/s) at image positions, if the drum is known."""
+    if settings.omega_rpm is None or settings.centre_px is None:
+        return None
+    om = settings.omega_rpm * 2 * math.pi / 60  # counter-clockwise (right side rises) for > 0
+    px = settings.pixel_size_mm
+    rx = (x_px - settings.centre_px[0]) * px
+    ry = -(y_px - settings.centre_px[1]) * px
+    vX, vY = -om * ry, om * rx  # Omega x r in (X right, Y up)
+    vx_img, vy_img = vX / px / settings.fps, -vY / px / settings.fps
+    vx, _ = velocity_to_flow(vx_img, vy_img, o, px, settings.fps)
+    return vx
+
+
+@dataclass(frozen=True)
+class SliceResult:
+    orientation: Orientation
+    fit: SliceFit
+    profile: Profile
+    steady: bool
+    steady_p: float
+    z_surface_mm: float
+    n_tracks: int
+    n_frames: int
+    windows: dict[str, np.ndarray] = field(repr=False)
+    timing: dict[str, float] = field(default_factory=dict)
+    tracking: "Tracking | None" = field(default=None, repr=False)
+
+
+def orient_stage(tracking: Tracking) -> dict:
+    w = tracking.windows
+    try:
+        return {"orientation": orientation(w["vx_px"], w["vy_px"], w["length"])}
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+
+
+def profile_stage(tracking: Tracking, orientation: Orientation, settings: SliceSettings) -> dict:
+    o, s = orientation, settings
+    w = tracking.windows
+    px = s.pixel_size_mm
+    margin = s.locate.size_px / 2 + 1  # blobs nearer the border are dropped: not in view
+    poly = view_polygon(tracking.shape, margin, o, px)
+    hx, hy, hc = histogram_points(tracking.histogram)
+    _, fz = to_flow(hx, hy, o, px)
+    # the free surface from the density of bead centres (the histogram's counts as weights)
+    try:
+        z0 = free_surface(fz, tracking.n_frames_located, poly, s.diameter_mm, weights=hc)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    poly_z = poly - np.array([0.0, z0])
+    _, tz = to_flow(w["x_px"], w["y_px"], o, px)
+    tz = tz - z0
+    vx, vz = velocity_to_flow(w["vx_px"], w["vy_px"], o, px, s.fps)
+    porthole = s.porthole
+    if porthole == "auto":
+        from closures.porthole import curve_for, k_of_rho_view
+
+        curve = curve_for(s.diameter_mm, s.gap_mm)
+        porthole = lambda rho_view: k_of_rho_view(rho_view, curve)  # k(rho) per layer
+    prof = build_profile(tz, vx, vz, np.repeat(fz - z0, hc.astype(np.int64)), tracking.n_frames_located, poly_z,
+                         s.diameter_mm, s.gap_mm, s.layer_mm, porthole)
+    edges = layer_edges(max(tz.max(), 0.0), poly_z[:, 1].min(), s.layer_mm)
+    agree, p = halves_agree(tz, vx, w["t_frame"], edges, tracking.n_frames)
+    windows = dict(w, z_mm=tz, vx_mm_per_s=vx, vz_mm_per_s=vz)
+    return {"profile": prof, "z_surface_mm": z0, "steady": (agree, p), "windows": windows}
+
+
+def fit_stage(windows: dict, orientation: Orientation, settings: SliceSettings) -> dict:
+    vrot = rotation_velocity_x(windows["x_px"], windows["y_px"], orientation, settings)
+    try:
+        return {"fit": fit_slice(windows["z_mm"], windows["vx_mm_per_s"], settings.diameter_mm, vrot)}
+    except ValueError as exc:
+        raise InputError(f"slice fit: {exc}") from None
+
+
+def needed_frames(n: int, settings: SliceSettings) -> np.ndarray:
+    """(n,) bool: the frames a run uses (linked windows and histogram windows); the rest need not be
+    decoded or located."""
+    w = settings.link.window
+    k = np.arange(n) // w
+    return (k % max(1, settings.stride) == 0) | (k % max(1, int(round(1 / settings.frame_fraction))) == 0)
+
+
+def window_crop(window_pts: list[np.ndarray], shape: tuple[int, int], margin: float):
+    """The spans to locate the next window in: where the (m, 2) centres of the last window's frames
+    were, widened by ``margin`` px (:func:`pipeline.slice.fastlocate.crop_spans`); None: the whole frame."""
+    from pipeline.slice.fastlocate import crop_spans
+
+    pts = np.concatenate(window_pts)
+    return crop_spans(pts[:, 0], pts[:, 1], shape, margin) if len(pts) else None
+
+
+def locate_frames(frames: Iterable[np.ndarray | None], shape: tuple[int, int], settings: SliceSettings,
+                  clock: Clock) -> Iterator[tuple[int, Features | None]]:
+    """Locate a stream of frames (None: a frame not needed), yielding (index, Features or None).
+
+    With ``settings.crop`` each window is located only where the previous window had beads, widened
+    by 2 d (:func:`pipeline.slice.fastlocate.crop_spans`): the empty area above the free surface is skipped.
+    With ``settings.locate_threads`` > 1 (a run option; the results do not depend on it) the frames
+    from one window start to the next are located in that many threads (the kernels release the
+    GIL), the next ones while the caller links these.
+    """
+    w = settings.link.window
+    margin = 2 * settings.diameter_mm / settings.pixel_size_mm
+    spans, window_pts = None, []
+    threads = settings.locate_threads
+    if threads <= 1:
+        for k, frame in enumerate(frames):
+            if frame is None:
+                yield k, None
+                continue
+            if settings.crop and k % w == 0 and window_pts:
+                spans = window_crop(window_pts, shape, margin)
+                window_pts = []
+            feats = clock.run("locate", lambda: locate_frame(frame, settings, spans))
+            if settings.crop:
+                window_pts.append(np.stack([feats.x_px, feats.y_px], 1))
+            yield k, feats
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    def batches():  # runs of (k, frame) from one located window start to the next: they share a crop
+        batch = []
+        for k, frame in enumerate(frames):
+            if frame is not None and k % w == 0 and batch:
+                yield batch
+                batch = []
+            batch.append((k, frame))
+        if batch:
+            yield batch
+
+    with ThreadPoolExecutor(threads, thread_name_prefix="locate") as pool:
+        done: list = []
+        for batch in batches():
+            if settings.crop and window_pts:  # the crop of the batches before, as frame by frame
+                spans = window_crop(window_pts, shape, margin)
+                window_pts = []
+            running = [(k, None if frame is None else pool.submit(locate_frame, frame, settings, spans))
+                       for k, frame in batch]
+            yield from done  # the caller links the previous batch while this one is located
+            done = [(k, None if fut is None else clock.run("locate", fut.result)) for k, fut in running]
+            if settings.crop:
+                window_pts = [np.stack([f.x_px, f.y_px], 1) for _, f in done if f is not None]
+        yield from done
+
+
+def slice_stages(settings: SliceSettings, feature_sink=None, track_sink=None) -> list[Stage]:
+    """The stages of a slice run, in order (frames and locate are streamed inside track)."""
+
+    def track(frames, shape, clock):
+        located = locate_frames(timed(frames, "frames", clock), shape, settings, clock)
+        return {"tracking": track_frames(located, shape, settings, feature_sink, track_sink)}
+
+    asdict = lambda x: {k: getattr(x, k) for k in x.__dataclass_fields__}
+    return [
+        Stage("track", ("frames", "shape", "clock"), ("tracking",), track,
+              {"binarise": asdict(settings.binarise), "locate": asdict(settings.locate), "link": asdict(settings.link),
+               "stride": settings.stride, "crop": settings.crop}),
+        Stage("orient", ("tracking",), ("orientation",), orient_stage),
+        Stage("profile", ("tracking", "orientation"), ("profile", "z_surface_mm", "steady", "windows"),
+              lambda tracking, orientation: profile_stage(tracking, orientation, settings),
+              {"layer_mm": settings.layer_mm, "porthole": settings.porthole, "frame_fraction": settings.frame_fraction}),
+        Stage("fit", ("windows", "orientation"), ("fit",),
+              lambda windows, orientation: fit_stage(windows, orientation, settings),
+              {"omega_rpm": settings.omega_rpm, "centre_px": settings.centre_px}),
+    ]
+
+
+def analyse_slice(frames: Iterable[np.ndarray], shape: tuple[int, int], settings: SliceSettings,
+                  feature_sink=None, track_sink=None) -> SliceResult:
+    """Run the whole slice analysis on a stream of frames."""
+    clock = Clock()
+    out, clock = run_stages(slice_stages(settings, feature_sink, track_sink),
+                            {"frames": frames, "shape": shape, "clock": clock}, clock)
+    return result_of(out, clock)
+
+
+def write_slice(f, result: SliceResult, settings: SliceSettings) -> list[str]:
+    """Write ``/slice`` (attrs, ``profile/``, ``windows/``) into an open HDF5 file; returns the groups."""
+    from pipeline.store.writer import write, write_fitted
+
+    g = f.create_group("slice")
+    o, fit = result.orientation, result.fit
+    write_fitted(g, "theta_deg", o.theta_deg, o.theta_deg_ci95)
+    g.attrs["flow_direction"] = int(o.flow_direction)
+    write_fitted(g, "gamma_dot_per_s", fit.gamma_dot_per_s, fit.gamma_dot_per_s_ci95)
+    write_fitted(g, "R_mm", fit.R_mm, fit.R_mm_ci95)
+    write_fitted(g, "lambda_creep_mm", fit.lambda_creep_mm, fit.lambda_creep_mm_ci95)
+    write_fitted(g, "v_creep_mm_per_s", fit.v_creep_mm_per_s, fit.v_creep_mm_per_s_ci95)
+    g.attrs["creep_floor_mm_per_s"] = fit.creep_floor_mm_per_s
+    g.attrs["creep_range_mm"] = np.array(fit.creep_range_mm)
+    g.attrs["layer_fit_range_mm"] = np.array(fit.layer_range_mm)
+    g.attrs["n_tracks"] = int(result.n_tracks)
+    g.attrs["n_frames"] = int(result.n_frames)
+    g.attrs["steady"] = bool(result.steady)
+    g.attrs["steady_p"] = float(result.steady_p)
+    g.attrs["z_surface_mm"] = float(result.z_surface_mm)
+    g.attrs["fps"] = settings.fps
+    g.attrs["pixel_size_mm"] = settings.pixel_size_mm
+    g.attrs["diameter_mm"] = settings.diameter_mm
+    g.attrs["gap_mm"] = settings.gap_mm
+    g.attrs["porthole_factor"] = str(settings.porthole)
+    pr = result.profile
+    p = g.create_group("profile")
+    for name, arr, units in [("z_mm", pr.z_mm, "mm"), ("z_mean_mm", pr.z_mean_mm, "mm"),
+                             ("vx_mm_per_s", pr.vx_mm_per_s, "mm/s"),
+                             ("vx_mm_per_s_ci99", pr.vx_mm_per_s_ci99, "mm/s"),
+                             ("vx_std_mm_per_s", pr.vx_std_mm_per_s, "mm/s"), ("vz_mm_per_s", pr.vz_mm_per_s, "mm/s"),
+                             ("vx2_mm2_per_s2", pr.vx2_mm2_per_s2, "mm^2/s^2"), ("rho", pr.rho, "1"),
+                             ("rho_view", pr.rho_view, "1"), ("n", pr.n, "1"), ("area_mm2", pr.area_mm2, "mm^2")]:
+        write(p, name, arr, units)
+    wgrp = g.create_group("windows")
+    units = {"x_px": "px", "y_px": "px", "vx_px": "px/frame", "vy_px": "px/frame", "length": "1", "t_frame": "1",
+             "z_mm": "mm", "vx_mm_per_s": "mm/s", "vz_mm_per_s": "mm/s"}
+    for name, arr in result.windows.items():  # the measured floats stored raw: gzip shrinks them ~10 %
+        write(wgrp, name, arr, units[name], compress=arr.dtype.kind != "f" or name == "t_frame")
+    return ["slice"]
+
+
+RAW_WINDOW_COLUMNS = ("x_px", "y_px", "vx_px", "vy_px", "length", "t_frame")
+
+
+def write_tracking(f, tracking: Tracking) -> None:
+    """Store what the track stage produced beyond the windows (for ``--update``): the centre histogram."""
+    from pipeline.store.writer import write
+
+    g = f["slice"]
+    write(g, "centre_histogram", tracking.histogram, "1", oversample=HIST_OVERSAMPLE)
+    g.attrs["n_frames_located"] = tracking.n_frames_located
+    g.attrs["n_features"] = tracking.n_features
+    g.attrs["frame_shape"] = np.array(tracking.shape)
+
+
+def read_tracking(f) -> Tracking:
+    """The track stage's products from an existing output."""
+    g = f["slice"]
+    windows = {k: g["windows"][k][:] for k in RAW_WINDOW_COLUMNS}
+    shape = tuple(int(v) for v in g.attrs["frame_shape"])
+    return Tracking(windows, g["centre_histogram"][:], int(g.attrs["n_frames"]), int(g.attrs["n_frames_located"]),
+                    int(g.attrs["n_features"]), shape)

@@ -1,0 +1,101 @@
+"""Batch: campaign files and sweeps, identical results sequentially / on processes / on dask,
+skipping finished scenes, reporting failures without stopping the others."""
+import h5py
+import numpy as np
+import pytest
+
+from pipeline.run.campaign import jobs_from, run_batch
+from pipeline.cli.main import main
+from pipeline.cli.render_command import render_doc
+from pipeline.errors import ConfigError
+
+DOC = {"scene": {"kind": "slice", "frames": "frames", "fps": 1000.0, "pixel_size_mm": 0.227},
+       "beads": {"diameter_mm": 3.0}, "render": {"seed": 9, "n_frames": 30},
+       "output": {"features": False, "tracks": False}}
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    root = tmp_path_factory.mktemp("batch")
+    render_doc({k: dict(v) for k, v in DOC.items()}, root / "movie")
+    (root / "bad.toml").write_text('[scene]\nkind = "slice"\nframes = "nothing-here"\nfps = 1000.0\n'
+                                   'pixel_size_mm = 0.227\n[beads]\ndiameter_mm = 3.0\n')
+    camp = root / "camp.toml"
+    camp.write_text('[campaign]\ntemplate = "movie/scene.toml"\n[sweep]\n"track.window" = [8, 10]\n'
+                    '[[scenes]]\nconfig = "bad.toml"\n')
+    return camp
+
+
+def fitted(path):
+    with h5py.File(path) as f:
+        s = f["slice"]
+        return {k: float(s.attrs[k]) for k in ("theta_deg", "gamma_dot_per_s", "R_mm")}, s["profile/vx_mm_per_s"][:]
+
+
+def test_sweep_names_and_validation(campaign, tmp_path):
+    jobs = jobs_from([campaign], tmp_path)
+    assert [j.name for j in jobs] == ["camp_window-8", "camp_window-10", "bad"]
+    assert jobs[0].out.endswith("camp_window-8.h5") and jobs[0].doc["track"]["window"] == 8
+    bad = tmp_path / "c.toml"
+    bad.write_text('[campaign]\ntemplate = "x.toml"\ncolour = 1\n')
+    with pytest.raises(ConfigError, match="campaign.colour"):
+        jobs_from([bad], tmp_path)
+
+
+def test_sequential_and_processes_agree_skip_and_report(campaign, tmp_path, capsys):
+    seq, par = tmp_path / "seq", tmp_path / "par"
+    assert main(["batch", str(campaign), "--out-dir", str(seq), "-q"]) == 1  # the bad scene fails
+    out = capsys.readouterr().out
+    assert "failed   bad" in out and "2 done, 0 skipped, 1 failed" in out and "nothing-here" in out
+    assert main(["batch", str(campaign), "--out-dir", str(par), "--workers", "2", "-q"]) == 1
+    capsys.readouterr()
+    for name in ("camp_window-8.h5", "camp_window-10.h5"):
+        a, pa = fitted(seq / name)
+        b, pb = fitted(par / name)
+        assert a == b and np.array_equal(pa, pb, equal_nan=True)
+    assert not list(seq.glob(".*tmp*")) and not (seq / "bad.h5").exists()
+    # a second run skips what is done (same config_hash), --force redoes it
+    main(["batch", str(campaign), "--out-dir", str(seq), "-q"])
+    assert "0 done, 2 skipped, 1 failed" in capsys.readouterr().out
+    main(["batch", str(campaign), "--out-dir", str(seq), "--force", "-q"])
+    assert "2 done, 0 skipped, 1 failed" in capsys.readouterr().out
+
+
+def test_dask_local_cluster_gives_identical_results(campaign, tmp_path):
+    import distributed
+    jobs = [j for j in jobs_from([campaign], tmp_path / "dask") if j.name != "bad"]
+    seq = run_batch([j for j in jobs_from([campaign], tmp_path / "seq") if j.name != "bad"])
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        outcomes = run_batch(jobs, scheduler=cl.scheduler_address)
+    assert [o.status for o in outcomes] == ["done", "done"] and [o.status for o in seq] == ["done", "done"]
+    for j in jobs:
+        name = j.out.split("/")[-1]
+        assert fitted(tmp_path / "dask" / name)[0] == fitted(tmp_path / "seq" / name)[0]
+
+
+def test_ctrl_c_stops_cleanly(campaign, tmp_path):
+    """SIGINT during a batch: exit status 130, finished outputs intact, no partial file."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "int"
+    many = tmp_path / "many.toml"
+    many.write_text(f'[campaign]\ntemplate = "{(campaign.parent / "movie" / "scene.toml").as_posix()}"\n'
+                    '[sweep]\n"track.window" = [6, 7, 8, 9, 10, 11, 12, 13]\n')
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli.main", "batch", str(many), "--out-dir", str(out), "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(out.glob("*.h5")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (stdout, stderr)
+    assert "Traceback" not in stderr
+    done = list(out.glob("*.h5"))
+    assert 1 <= len(done) < 8
+    for path in done:
+        with h5py.File(path) as f:
+            assert "slice" in f and f.attrs["config_hash"]
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]

@@ -1,0 +1,61 @@
+"""Slice fit on track velocities drawn from the model: gamma_dot, R and lambda within their intervals."""
+import numpy as np
+import pytest
+
+from pipeline.slice.slice_fit import fit_slice, halves_agree
+
+
+def model(z, g, R, vc, lam):
+    return np.where(z >= -R, g * (z + R) + vc, vc * np.exp((z + R) / lam))
+
+
+@pytest.mark.parametrize("g, R, lam", [(34.0, 12.0, 7.6), (30.0, 20.0, 5.0)])
+def test_recovers_the_model_within_intervals(g, R, lam):
+    rng = np.random.default_rng(2)
+    z = rng.uniform(-R - 40, -0.5, 40000)
+    vc = 3.0
+    v = model(z, g, R, vc, lam) + rng.normal(0, 1, z.size) * np.where(z > -R, 15.0, 0.5)
+    fit = fit_slice(z, v, 3.0)
+    assert abs(fit.gamma_dot_per_s - g) < 2.5 * fit.gamma_dot_per_s_ci95 / 1.96 + 1e-9
+    assert abs(fit.R_mm - R) < max(3 * fit.R_mm_ci95 / 1.96, 0.05)
+    assert abs(fit.lambda_creep_mm - lam) < 3 * fit.lambda_creep_mm_ci95 / 1.96
+    assert fit.creep_floor_mm_per_s > 0  # the creep fit stopped at the measurement floor
+
+
+def test_rotation_is_removed_below_the_interface():
+    rng = np.random.default_rng(4)
+    z = rng.uniform(-50, -0.5, 40000)
+    v_rot = 0.3 * (z + 60)  # a rigid-rotation velocity, varying across the frame
+    v = model(z, 34.0, 12.0, 3.0, 7.6) + np.where(z < -12, v_rot, 0) + rng.normal(0, 0.3, z.size)
+    fit = fit_slice(z, v, 3.0, vx_rotation=v_rot)
+    assert abs(fit.lambda_creep_mm - 7.6) < 0.3
+    raw = fit_slice(z, v, 3.0)
+    assert abs(raw.lambda_creep_mm - 7.6) > 1.0  # without the subtraction the creep is wrong
+
+
+def _persistent_tracks(rng, shift_mm_per_s: float = 0.0, n_frames: int = 400):
+    """Track windows of a movie with correlated windows, as in a real one: 300 places in the view,
+    each holding a bead with its own velocity offset (15 mm/s RMS) that is replaced by another bead
+    after ~60 frames on average; windows of ten frames; the second half may be shifted."""
+    places, n_win = 300, n_frames // 10
+    z_place = rng.uniform(-15, 0, places)
+    keep = np.exp(-10 / 60)
+    offset = np.empty((n_win, places))
+    offset[0] = rng.normal(0, 15, places)
+    for k in range(1, n_win):
+        offset[k] = keep * offset[k - 1] + np.sqrt(1 - keep ** 2) * rng.normal(0, 15, places)
+    t = np.repeat(np.arange(n_win) * 10, places)
+    z = np.tile(z_place, n_win)
+    v = 34 * (z + 12) + offset.ravel() + rng.normal(0, 3, t.size) + np.where(t >= n_frames / 2, shift_mm_per_s, 0)
+    return z, v, t
+
+
+def test_halves_agree_with_correlated_tracks_and_detects_a_change():
+    edges = np.arange(-15.0, 0.1, 3.0)
+    agree = [halves_agree(*_persistent_tracks(np.random.default_rng(s)), edges, 400)[0] for s in range(20)]
+    # counting tracks as independent calls ~10 % of these unsteady at the 1 % level (measured over
+    # 40 seeds); with the correlation of successive windows taken into account ~5 %
+    assert sum(agree) >= 18
+    for seed in range(5):  # a change of 8 mm/s between the halves is caught
+        z, v, t = _persistent_tracks(np.random.default_rng(seed), shift_mm_per_s=8.0)
+        assert not halves_agree(z, v, t, edges, 400)[0]
