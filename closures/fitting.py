@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.errors import InputError
+from closures.exceptions import ClosureError
 
 from closures.geometry import Curvilinear
 
@@ -69,6 +69,12 @@ def flow_rate_exact(X_mm, H_mm, omega_rad_s: float, radius_mm: float) -> np.ndar
 
     Exact for any interface shape, because w dx = -(X dX + H dH); it needs no view of P and no
     derivative of the profile.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> flow_rate_exact(np.array([0.0]), np.array([0.0]), 1.0, 10.0)  # (1/2) L^2 at the axis
+    array([50.])
     """
     _check_omega(omega_rad_s)
     X, H = np.asarray(X_mm, dtype=float), np.asarray(H_mm, dtype=float)
@@ -78,54 +84,37 @@ def flow_rate_exact(X_mm, H_mm, omega_rad_s: float, radius_mm: float) -> np.ndar
 def flow_rate_integrated(x_mm, X_mm, H_mm, theta_rad, omega_rad_s: float, q0: float = 0.0) -> np.ndarray:
     """q(x) = q0 + integral from x[0] to x of |Omega| w, eq. 6 integrated numerically (mm^2/s).
 
-    Composite Simpson rule on the (possibly non-uniform) x samples (:func:`cumulative_simpson`),
-    fourth order in the spacing.  ``q0`` is q at x[0] (0 when x[0] is the top point P).
+    Composite Simpson rule on the (possibly non-uniform) x samples
+    (``scipy.integrate.cumulative_simpson``), fourth order in the spacing.  ``q0`` is q at x[0] (0 when x[0] is the top point P).
 
     Raises
     ------
-    InputError
+    ClosureError
         If x is not finite and strictly increasing, or Omega = 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> x = np.linspace(0.0, 2.0, 9)
+    >>> q = flow_rate_integrated(x, x ** 2, np.zeros(9), np.zeros(9), 1.0)  # w = X = x^2
+    >>> round(float(q[-1]), 12)  # 2^3 / 3
+    2.666666666667
     """
     _check_omega(omega_rad_s)
     x = np.asarray(x_mm, dtype=float)
     if x.ndim != 1 or x.size < 2 or not np.all(np.isfinite(x)) or np.any(np.diff(x) <= 0):
-        raise InputError("flow_rate_integrated: x_mm must be finite and strictly increasing")
+        raise ClosureError("flow_rate_integrated: x_mm must be finite and strictly increasing")
     w = exchange_w_mm(X_mm, H_mm, theta_rad, omega_rad_s)
     if not np.all(np.isfinite(w)):
-        raise InputError("flow_rate_integrated: X, H and theta must be finite")
-    return q0 + abs(omega_rad_s) * cumulative_simpson(w, x)
+        raise ClosureError("flow_rate_integrated: X, H and theta must be finite")
+    from scipy.integrate import cumulative_simpson
 
-
-def cumulative_simpson(y: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Integral of y from x[0] to each x[i] (0 at x[0]), shape (n,), by Simpson's rule on unequal
-    intervals: each interval is integrated over the parabola through it and its next neighbour
-    (the last one, its previous), Cartwright's (2017) formula, as scipy.integrate's
-    ``cumulative_simpson`` does (same results to round-off; importing scipy.integrate costs a drum
-    run ~0.5 s of CPU).  Third order per interval, fourth overall; two points: the trapezoid.
-    """
-    y, x = np.asarray(y, dtype=float), np.asarray(x, dtype=float)
-    dx = np.diff(x)
-    if y.size < 3:
-        return np.concatenate([[0.0], np.cumsum(0.5 * dx * (y[1:] + y[:-1]))])
-
-    def first_interval(f, d):
-        """Integral over [x_i, x_i+1] of the parabola through points i, i+1, i+2 (n - 2,)."""
-        h1, h2 = d[:-1], d[1:]
-        r31, r32 = h1 / (h1 + h2), h1 / h2
-        return h1 / 6 * ((3 - r31) * f[:-2] + (3 + r31 * r32 + r31) * f[1:-1] - r31 * r32 * f[2:])
-
-    fwd = first_interval(y, dx)  # interval i from the parabola through i, i+1, i+2
-    bwd = first_interval(y[::-1], dx[::-1])[::-1]  # interval i+1 from the one through i, i+1, i+2
-    pieces = np.empty(dx.size)
-    pieces[:-1:2] = fwd[::2]
-    pieces[1::2] = bwd[::2]
-    pieces[-1] = bwd[-1]
-    return np.concatenate([[0.0], np.cumsum(pieces)])
+    return q0 + abs(omega_rad_s) * cumulative_simpson(w, x=x, initial=0.0)
 
 
 def _check_omega(omega_rad_s: float) -> None:
     if not np.isfinite(omega_rad_s) or omega_rad_s == 0:
-        raise InputError("Omega = 0: the drum must turn for a steady surface flow")
+        raise ClosureError("Omega = 0: the drum must turn for a steady surface flow")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -264,7 +253,7 @@ def fit_scenarios(x_mm, R_mm, theta_rad, q_mm2_per_s, valid, *, min_contrast: fl
 
     Raises
     ------
-    InputError
+    ClosureError
         Fewer than 10 usable points (valid, R > 0, q > 0, theta > 0).
     """
     x, R, th, q = (np.asarray(a, dtype=float) for a in (x_mm, R_mm, theta_rad, q_mm2_per_s))
@@ -272,7 +261,7 @@ def fit_scenarios(x_mm, R_mm, theta_rad, q_mm2_per_s, valid, *, min_contrast: fl
     with np.errstate(invalid="ignore"):
         used = valid & np.isfinite(R) & (R > 0) & np.isfinite(q) & (q > 0) & np.isfinite(th) & (np.sin(th) > 0)
     if used.sum() < MIN_FIT_POINTS:
-        raise InputError(f"no layer to fit: only {used.sum()} points with R > 0, q > 0 and theta > 0")
+        raise ClosureError(f"no layer to fit: only {used.sum()} points with R > 0, q > 0 and theta > 0")
     with np.errstate(invalid="ignore", divide="ignore"):
         shape_b = np.where(np.sin(th) > 0, np.sin(th) ** -0.25, np.nan)
         g_a = np.sqrt(np.where(q >= 0, q, np.nan))
@@ -290,7 +279,7 @@ def fit_scenarios(x_mm, R_mm, theta_rad, q_mm2_per_s, valid, *, min_contrast: fl
     Rb, gab, gbb = Ru[idx], ga[idx], gb[idx]
     sys_mm = np.broadcast_to(np.asarray(R_sys_mm, dtype=float), R.shape)[used]
     if not np.all(np.isfinite(sys_mm) & (sys_mm >= 0)):
-        raise InputError("fit_scenarios: R_sys_mm must be finite and >= 0")
+        raise ClosureError("fit_scenarios: R_sys_mm must be finite and >= 0")
     if np.any(sys_mm > 0):  # the same smooth error on the original points, carried by the resample
         Rb = Rb + np.take_along_axis(smooth_errors(x[used], sys_mm, n_boot, rng), idx, axis=1)
     ca_s = (gab * Rb).sum(1) / (gab ** 2).sum(1)
@@ -355,7 +344,7 @@ def constant_slope_range(x_mm, theta_rad, valid, *, tol_deg: float = 1.5) -> Slo
     x, th = np.asarray(x_mm, dtype=float), np.degrees(np.asarray(theta_rad, dtype=float))
     idx = np.flatnonzero(np.asarray(valid, dtype=bool) & np.isfinite(th))
     if idx.size == 0:
-        raise InputError("no valid point on the profile: no range of constant slope")
+        raise ClosureError("no valid point on the profile: no range of constant slope")
     t = th[idx]
     best_lo, best_hi, lo = 0, 0, 0
     qmax: list[int] = []
@@ -513,7 +502,7 @@ def fit_mu_eta(R_mm, X_mm, H_mm, theta_rad, q_mm2_per_s, omega_rad_s: float, gam
 
     Raises
     ------
-    InputError
+    ClosureError
         Fewer than 10 usable points.
     """
     R, th, q = (np.asarray(a, dtype=float) for a in (R_mm, theta_rad, q_mm2_per_s))
@@ -522,7 +511,7 @@ def fit_mu_eta(R_mm, X_mm, H_mm, theta_rad, q_mm2_per_s, omega_rad_s: float, gam
     if use is not None:
         ok &= np.asarray(use, dtype=bool)
     if ok.sum() < MIN_FIT_POINTS:
-        raise InputError(f"mu/eta: only {ok.sum()} usable points (need {MIN_FIT_POINTS})")
+        raise ClosureError(f"mu/eta: only {ok.sum()} usable points (need {MIN_FIT_POINTS})")
     R, th, q = R[ok], th[ok], q[ok]
     w = exchange_w_mm(np.asarray(X_mm, dtype=float)[ok], np.asarray(H_mm, dtype=float)[ok], th, omega_rad_s)
     A = np.column_stack([-G_MM_PER_S2 * R * np.cos(th), -(gamma_dot_per_s ** 2 / 3.0) * R ** 3])
@@ -582,10 +571,10 @@ def slice_closure_check(z_mm, vx_mm_per_s, vx2_mm2_per_s2, n, gamma_dot_per_s: f
     """
     z, v, v2, cnt = (np.asarray(a, dtype=float) for a in (z_mm, vx_mm_per_s, vx2_mm2_per_s2, n))
     if not (gamma_dot_per_s > 0 and R_mm > 0):
-        raise InputError(f"slice check needs gamma_dot > 0 and R > 0, got {gamma_dot_per_s}, {R_mm}")
+        raise ClosureError(f"slice check needs gamma_dot > 0 and R > 0, got {gamma_dot_per_s}, {R_mm}")
     inside = (z > -R_mm) & (z < 0) & np.isfinite(v) & np.isfinite(v2) & (cnt > 0)
     if inside.sum() < 2:
-        raise InputError(f"slice check: only {inside.sum()} layers with data inside the flowing layer")
+        raise ClosureError(f"slice check: only {inside.sum()} layers with data inside the flowing layer")
     order = np.argsort(z[inside])
     z, v, v2, cnt = (a[inside][order] for a in (z, v, v2, cnt))
     mids = 0.5 * (z[1:] + z[:-1])
@@ -613,7 +602,7 @@ def slice_closure_check(z_mm, vx_mm_per_s, vx2_mm2_per_s2, n, gamma_dot_per_s: f
 
 @dataclass(frozen=True)
 class DrumClosures:
-    """Everything the drum stage writes under ``/closures`` (issue 3's contract, extended).
+    """Everything the drum stage writes under ``/closures``.
 
     Scalars: p_a_per_s, p_b_per_s (+ _ci95), rms_a_mm, rms_b_mm, best, mu, eta_per_m,
     mu_fitted_p, eta_fitted_p_per_m (+ _ci95), gamma_dot_per_s, omega_rpm, the range L_Omega
@@ -625,6 +614,14 @@ class DrumClosures:
     extrapolated to zero lag (None if not made) and ``best_single_lag`` the verdict before the
     check of :func:`check_zero_lag` ("" without it); ``scenarios_zero_lag_no_reach`` the same fit
     with H's highlight-reach correction undone (the other end of that systematic; None if not made).
+
+    Examples
+    --------
+    >>> from closures import Bonamy, curvilinear, solve_steady_drum
+    >>> d = solve_steady_drum(Bonamy(p_per_s=14.0), 4.0, n_points=401)
+    >>> dc = fit_drum(curvilinear(d.X_mm, d.H_mm, d.S_mm, radius_mm=225.0), 4.0, 225.0, 34.0, n_boot=20)
+    >>> dc.omega_rpm, dc.x_mm.shape
+    (4.0, (401,))
     """
 
     scenarios: ScenarioFit
@@ -660,8 +657,7 @@ def check_zero_lag(scen: ScenarioFit, scen0: ScenarioFit, scen0_no_reach: Scenar
 
     ``scen0_no_reach``: the same zero-lag fit with H's highlight-reach correction undone
     (:func:`pipeline.drum.interfaces.restore_highlight_offset`).  That correction is a systematic of
-    its own size (the lowest flowing beads sit above the interface by about as much; docs/drum.md,
-    sixth pass), so the sign test is made over its range: the verdict of ``scen`` also stands if
+    its own size (the lowest flowing beads sit above the interface by about as much; docs/drum.md), so the sign test is made over its range: the verdict of ``scen`` also stands if
     ``scen0_no_reach`` favours it.  It becomes "undecided" only if the zero-lag fit favours the
     other scenario at both ends.
     """
@@ -730,15 +726,24 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
 
     Raises
     ------
-    InputError
+    ClosureError
         Omega = 0 or of the other sign than the profile's, gamma_dot <= 0, or too few valid points.
+
+    Examples
+    --------
+    >>> from closures import Bonamy, curvilinear, solve_steady_drum
+    >>> d = solve_steady_drum(Bonamy(p_per_s=14.0), 4.0, n_points=401)
+    >>> curv = curvilinear(d.X_mm, d.H_mm, d.S_mm, radius_mm=225.0)
+    >>> dc = fit_drum(curv, 4.0, 225.0, 34.0, n_boot=20)
+    >>> round(dc.scenarios.p_a_per_s, 2), dc.scenarios.best
+    (14.0, 'a')
     """
     omega = rpm_to_rad_s(omega_rpm)
     _check_omega(omega)
     if (1 if omega > 0 else -1) != curv.omega_sign:
-        raise InputError(f"omega_rpm = {omega_rpm} has the other sign than the profile's Omega")
+        raise ClosureError(f"omega_rpm = {omega_rpm} has the other sign than the profile's Omega")
     if not gamma_dot_per_s > 0:
-        raise InputError(f"gamma_dot must be > 0, got {gamma_dot_per_s}")
+        raise ClosureError(f"gamma_dot must be > 0, got {gamma_dot_per_s}")
     X, H, th, R, x = curv.X_mm, curv.H_mm, curv.theta_rad, curv.R_mm, curv.x_mm
     q = flow_rate_exact(X, H, omega, radius_mm)
     q_int = np.full_like(q, np.nan)
@@ -757,7 +762,7 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
         try:
             return fit_scenarios(c0.x_mm, c0.R_mm, c0.theta_rad, q0, c0.valid, min_contrast=min_contrast,
                                  R_sys_mm=R_sys_zero_lag_mm, n_boot=n_boot, seed=seed)
-        except InputError as exc:  # too few points: no check possible, no verdict either
+        except ClosureError as exc:  # too few points: no check possible, no verdict either
             log.info("zero-lag profile not fitted (%s)", exc)
             return None
 
@@ -788,58 +793,3 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
                         omega_rpm=float(omega_rpm), x_mm=x, q_mm2_per_s=q,
                         q_integrated_mm2_per_s=q_int, q_agreement=agreement,
                         F_per_rho_mm2_per_s2=F_paper, F_per_rho_fitted_p_mm2_per_s2=F_fit)
-
-
-def write_closures(group, dc: DrumClosures) -> None:
-    """Write a :class:`DrumClosures` into the ``/closures`` group (issue 3's layout, extended).
-
-    Attributes: p_a_per_s, p_b_per_s, mu, eta_per_m, mu_fitted_p, eta_fitted_p_per_m with _ci95;
-    rms_a_mm, rms_b_mm, best, best_reason, slope_contrast, gamma_dot_per_s, omega_rpm,
-    q_agreement, L_omega_x_start_mm, L_omega_x_end_mm, L_omega_theta_deg.
-    Datasets: x_mm, q_mm2_per_s, q_integrated_mm2_per_s, R_a_mm, R_b_mm, F_per_rho_mm2_per_s2,
-    F_per_rho_fitted_p_mm2_per_s2; groups F1F2 and F1F2_fitted_p with theta_deg, F1_mm_per_s,
-    F1_mm_per_s_ci95, F2_per_mm_per_s, F2_per_mm_per_s_ci95, n_points.
-    """
-    from pipeline.store.writer import write, write_fitted
-
-    s, m = dc.scenarios, dc.mu_eta
-    write_fitted(group, "p_a_per_s", s.p_a_per_s, s.p_a_per_s_ci95)
-    write_fitted(group, "p_b_per_s", s.p_b_per_s, s.p_b_per_s_ci95)
-    write_fitted(group, "mu", m.mu, m.mu_ci95)
-    write_fitted(group, "eta_per_m", m.eta_per_m, m.eta_per_m_ci95)
-    write_fitted(group, "mu_fitted_p", m.mu_fitted_p, m.mu_fitted_p_ci95)
-    write_fitted(group, "eta_fitted_p_per_m", m.eta_fitted_p_per_m, m.eta_fitted_p_per_m_ci95)
-    attrs = {"rms_a_mm": s.rms_a_mm, "rms_b_mm": s.rms_b_mm, "best": s.best, "best_reason": s.reason,
-             "slope_contrast": s.slope_contrast, "gamma_dot_per_s": dc.gamma_dot_per_s,
-             "omega_rpm": dc.omega_rpm, "q_agreement": dc.q_agreement, "n_points_mu_eta": m.n_points,
-             "L_omega_x_start_mm": dc.slope_range.x_start_mm,
-             "L_omega_x_end_mm": dc.slope_range.x_end_mm,
-             "L_omega_theta_deg": dc.slope_range.theta_deg}
-    if dc.best_single_lag:
-        attrs["best_single_lag"] = dc.best_single_lag
-    s0 = dc.scenarios_zero_lag
-    if s0 is not None:
-        write_fitted(group, "p_a_zero_lag_per_s", s0.p_a_per_s, s0.p_a_per_s_ci95)
-        write_fitted(group, "p_b_zero_lag_per_s", s0.p_b_per_s, s0.p_b_per_s_ci95)
-        attrs.update(best_zero_lag=s0.best, rms_a_zero_lag_mm=s0.rms_a_mm, rms_b_zero_lag_mm=s0.rms_b_mm)
-    s0n = dc.scenarios_zero_lag_no_reach
-    if s0n is not None:  # the zero-lag fit without H's highlight-reach correction (check_zero_lag)
-        attrs.update(best_zero_lag_no_reach=s0n.best, rms_a_zero_lag_no_reach_mm=s0n.rms_a_mm,
-                     rms_b_zero_lag_no_reach_mm=s0n.rms_b_mm)
-    for k, v in attrs.items():
-        group.attrs[k] = v
-    write(group, "x_mm", dc.x_mm, "mm")
-    write(group, "q_mm2_per_s", dc.q_mm2_per_s, "mm^2/s")
-    write(group, "q_integrated_mm2_per_s", dc.q_integrated_mm2_per_s, "mm^2/s")
-    write(group, "R_a_mm", s.R_a_mm, "mm")
-    write(group, "R_b_mm", s.R_b_mm, "mm")
-    write(group, "F_per_rho_mm2_per_s2", dc.F_per_rho_mm2_per_s2, "mm^2/s^2")
-    write(group, "F_per_rho_fitted_p_mm2_per_s2", dc.F_per_rho_fitted_p_mm2_per_s2, "mm^2/s^2")
-    for name, f in (("F1F2", dc.F1F2), ("F1F2_fitted_p", dc.F1F2_fitted_p)):
-        g = group.require_group(name)
-        write(g, "theta_deg", f.theta_deg, "deg")
-        write(g, "F1_mm_per_s", f.F1_mm_per_s, "mm/s")
-        write(g, "F1_mm_per_s_ci95", f.F1_mm_per_s_ci95, "mm/s")
-        write(g, "F2_per_mm_per_s", f.F2_per_mm_per_s, "1/(mm s)")
-        write(g, "F2_per_mm_per_s_ci95", f.F2_per_mm_per_s_ci95, "1/(mm s)")
-        write(g, "n_points", f.n_points, "1")

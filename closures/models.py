@@ -16,17 +16,18 @@ parameters (units in the names; the field names are the ``[closure]`` config key
 * ``exchange_step(R_mm, theta_rad, dt_s) -> R_mm``  the exact solution of dR/dt = Gamma(theta, R)
   over dt at frozen theta, with the no-erosion rule below (used per cell by the solver).
 
-The no-erosion rule (notes, "Numerics that work"): Gamma(theta, R -> 0) = F1(theta) does not vanish,
+The no-erosion rule: Gamma(theta, R -> 0) = F1(theta) does not vanish,
 so on a slope between the repose angle and the starting angle theta_d round-off amounts of R would
 erode the whole bed.  A layer thinner than ``erosion_cutoff_mm`` (about one bead) on a slope below
 ``theta_d_deg`` does not erode; deposition is always allowed.  Every model carries these two keys.
 
 Internal units: mm, s, rad; g = 9810 mm/s^2.  The same laws are compiled with numba for the solver's
 hot loops (``kernel_flux`` ... below, dispatched on ``model.kind`` with ``model.kernel_params()``);
-``tests/closures/test_models.py`` checks that both agree.
+the tests check that both agree.
 
-Douady, Andreotti & Daerr (1999) are not implemented: their equations could not be taken from their
-own paper (it was not available here), and the notes ask for their form from their paper only.
+Every parameter carries its constraints as field metadata (:func:`closures.params.param`); a model
+refuses a non-finite or out-of-range parameter with a :class:`~closures.exceptions.ClosureError`, whether
+it is built in Python or from a ``[closure]`` config table.
 """
 from __future__ import annotations
 
@@ -37,8 +38,8 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from pipeline.config.schema import opt, section
-from pipeline.errors import ConfigError
+from closures.exceptions import ClosureError
+from closures.params import check_params, param
 
 G_MM_PER_S2 = 9810.0
 """Gravity (mm/s^2)."""
@@ -71,15 +72,26 @@ class ClosureModel:
     erosion_cutoff_mm : float
         Thickness below which a layer on a slope below theta_d does not erode (mm); default one
         bead, 3 mm.
+
+    Examples
+    --------
+    >>> from closures import Bonamy
+    >>> m = Bonamy()
+    >>> m.keys["model"], m.theta_d_deg, m.erosion_cutoff_mm
+    ('bonamy', 27.5, 3.0)
     """
 
     name: ClassVar[str] = ""
     kind: ClassVar[int] = -1
+    table: ClassVar[str] = "closure"
 
-    theta_d_deg: float = opt(27.5, doc="starting angle theta_d (deg): no erosion of thin layers below it",
+    theta_d_deg: float = param(27.5, doc="starting angle theta_d (deg): no erosion of thin layers below it",
                              gt=0, lt=90)
-    erosion_cutoff_mm: float = opt(3.0, doc="no-erosion cutoff thickness below theta_d (mm); one bead",
+    erosion_cutoff_mm: float = param(3.0, doc="no-erosion cutoff thickness below theta_d (mm); one bead",
                                    min=0)
+
+    def __post_init__(self):
+        check_params(self, self.table, ClosureError)
 
     def flux(self, R_mm, theta_rad):
         """q(R, theta) (mm^2/s)."""
@@ -172,7 +184,7 @@ class Coulomb(QuadraticFlux, ClosureModel):
     V = dq/dR = 2 p R,
     Gamma = F1(theta) = (g / gamma_dot)(sin theta - mu cos theta).
     Exact exchange: R(t) = max(R0 + F1 t, 0) (a layer below repose stops at t* = R0 / |F1|).
-    Source: the basal-friction terms of the paper's eq. 17 alone (eta = 0), as in the notes.
+    Source: the basal-friction terms of the paper's eq. 17 alone (eta = 0).
 
     Parameters ([closure] keys)
     ----------
@@ -180,14 +192,23 @@ class Coulomb(QuadraticFlux, ClosureModel):
     mu : basal friction coefficient (close to tan theta_r), default 0.435 (tan 23.5 deg).
     p_per_s : flux coefficient p (1/s); default gamma_dot / 2 (the paper fits 14 in the drum).
     theta_d_deg, erosion_cutoff_mm : the no-erosion rule (see :class:`ClosureModel`).
+
+    Examples
+    --------
+    >>> import math
+    >>> m = Coulomb()
+    >>> round(float(m.F1(math.radians(30.0))), 1)  # mm/s
+    35.6
+    >>> float(m.flux(10.0))  # q = (gamma_dot / 2) R^2, mm^2/s
+    1700.0
     """
 
     name: ClassVar[str] = "coulomb"
     kind: ClassVar[int] = KIND_RICCATI
 
-    gamma_dot_per_s: float = opt(34.0, doc="shear rate gamma_dot (1/s)", gt=0)
-    mu: float = opt(0.435, doc="basal friction coefficient mu", min=0)
-    p_per_s: float | None = opt(None, doc="flux coefficient p in q = p R^2 (1/s); default gamma_dot/2", gt=0)
+    gamma_dot_per_s: float = param(34.0, doc="shear rate gamma_dot (1/s)", gt=0)
+    mu: float = param(0.435, doc="basal friction coefficient mu", min=0)
+    p_per_s: float | None = param(None, doc="flux coefficient p in q = p R^2 (1/s); default gamma_dot/2", gt=0)
 
     @property
     def F2_per_mm_s(self) -> float:
@@ -222,7 +243,7 @@ class Bonamy(Coulomb):
 
     With F1 > 0 a uniform layer tends to the selected thickness R_inf = sqrt(F1 / F2) (17.7 mm at
     30 deg with the paper's values); with F1 < 0 it stops in finite time.  Exact exchange: the
-    tanh / coth / tan laws of the notes (:func:`riccati_step`).
+    tanh / coth / tan laws (:func:`riccati_step`).
 
     Parameters ([closure] keys)
     ----------
@@ -231,11 +252,20 @@ class Bonamy(Coulomb):
     eta_per_m : sidewall friction coefficient eta (1/m), default 10.
     p_per_s : flux coefficient p (1/s); default gamma_dot / 2 (the paper fits 14 in the drum).
     theta_d_deg, erosion_cutoff_mm : the no-erosion rule (see :class:`ClosureModel`).
+
+    Examples
+    --------
+    >>> import math
+    >>> m = Bonamy(p_per_s=14.0)
+    >>> round(float(m.selected_thickness(math.radians(30.0))), 1)  # R_inf (mm)
+    17.7
+    >>> float(m.flux(10.0, math.radians(30.0)))  # q = p R^2 (mm^2/s)
+    1400.0
     """
 
     name: ClassVar[str] = "bonamy"
 
-    eta_per_m: float = opt(10.0, doc="sidewall friction coefficient eta (1/m)", min=0)
+    eta_per_m: float = param(10.0, doc="sidewall friction coefficient eta (1/m)", min=0)
 
     @property
     def F2_per_mm_s(self) -> float:
@@ -251,8 +281,8 @@ class Bonamy(Coulomb):
 
 @dataclass(frozen=True, kw_only=True)
 class Rajchenbach(QuadraticFlux, ClosureModel):
-    """Scenario (b): a shear rate that scales like sqrt(sin theta) (Rajchenbach 2000, PRL 88, 014301;
-    gamma_dot ~ sqrt(g sin theta / d)), with this paper's force law.
+    """Scenario (b): a shear rate that scales like sqrt(sin theta) (Rajchenbach 2000, Adv. Phys. 49,
+    229; gamma_dot ~ sqrt(g sin theta / d)), with this paper's force law.
 
     gamma_dot(theta) = gamma_dot_ref sqrt(s(theta) / sin theta_ref),  s = max(sin theta, sin theta_min),
     q = p(theta) R^2,  p(theta) = p_ref sqrt(s / sin theta_ref)  (the paper's q = p_b R^2 sqrt(sin theta)
@@ -270,17 +300,24 @@ class Rajchenbach(QuadraticFlux, ClosureModel):
     mu, eta_per_m : as for bonamy.
     p_per_s : flux coefficient at theta_ref (1/s); default gamma_dot / 2.
     theta_min_deg : floor of theta in the sqrt(sin theta) law (deg), default 1.
+
+    Examples
+    --------
+    >>> import math
+    >>> m = Rajchenbach()
+    >>> float(m.gamma_dot(math.radians(40.0)))  # gamma_dot at theta_ref (1/s)
+    34.0
     """
 
     name: ClassVar[str] = "rajchenbach"
     kind: ClassVar[int] = KIND_RAJCHENBACH
 
-    gamma_dot_per_s: float = opt(34.0, doc="shear rate at theta_ref (1/s)", gt=0)
-    theta_ref_deg: float = opt(40.0, doc="slope at which the shear rate is gamma_dot_per_s (deg)", gt=0, lt=90)
-    mu: float = opt(0.435, doc="basal friction coefficient mu", min=0)
-    eta_per_m: float = opt(10.0, doc="sidewall friction coefficient eta (1/m)", min=0)
-    p_per_s: float | None = opt(None, doc="flux coefficient at theta_ref (1/s); default gamma_dot/2", gt=0)
-    theta_min_deg: float = opt(1.0, doc="floor of theta in the sqrt(sin theta) law (deg)", gt=0, lt=90)
+    gamma_dot_per_s: float = param(34.0, doc="shear rate at theta_ref (1/s)", gt=0)
+    theta_ref_deg: float = param(40.0, doc="slope at which the shear rate is gamma_dot_per_s (deg)", gt=0, lt=90)
+    mu: float = param(0.435, doc="basal friction coefficient mu", min=0)
+    eta_per_m: float = param(10.0, doc="sidewall friction coefficient eta (1/m)", min=0)
+    p_per_s: float | None = param(None, doc="flux coefficient at theta_ref (1/s); default gamma_dot/2", gt=0)
+    theta_min_deg: float = param(1.0, doc="floor of theta in the sqrt(sin theta) law (deg)", gt=0, lt=90)
 
     def _scale(self, theta_rad):
         s = np.maximum(np.sin(np.asarray(theta_rad, dtype=float)), math.sin(math.radians(self.theta_min_deg)))
@@ -331,16 +368,22 @@ class Taberlet(QuadraticFlux, ClosureModel):
     mu_w : wall friction coefficient, default 0.056 (chosen so that R_inf(30 deg) = 17.7 mm, the
         bonamy value, for a fair comparison).
     gap_mm : the gap W between the walls (mm), default 7.
+
+    Examples
+    --------
+    >>> import math
+    >>> round(float(Taberlet().selected_thickness(math.radians(30.0))), 1)  # R_inf (mm)
+    17.8
     """
 
     name: ClassVar[str] = "taberlet"
     kind: ClassVar[int] = KIND_TABERLET
 
-    gamma_dot_per_s: float = opt(34.0, doc="shear rate gamma_dot (1/s)", gt=0)
-    mu: float = opt(0.435, doc="basal friction coefficient mu", min=0)
-    mu_w: float = opt(0.056, doc="sidewall Coulomb friction coefficient mu_w", min=0)
-    gap_mm: float = opt(7.0, doc="gap W between the sidewalls (mm)", gt=0)
-    p_per_s: float | None = opt(None, doc="flux coefficient p in q = p R^2 (1/s); default gamma_dot/2", gt=0)
+    gamma_dot_per_s: float = param(34.0, doc="shear rate gamma_dot (1/s)", gt=0)
+    mu: float = param(0.435, doc="basal friction coefficient mu", min=0)
+    mu_w: float = param(0.056, doc="sidewall Coulomb friction coefficient mu_w", min=0)
+    gap_mm: float = param(7.0, doc="gap W between the sidewalls (mm)", gt=0)
+    p_per_s: float | None = param(None, doc="flux coefficient p in q = p R^2 (1/s); default gamma_dot/2", gt=0)
 
     def exchange(self, theta_rad, R_mm):
         s, c = _sin_cos(theta_rad)
@@ -385,14 +428,21 @@ class BCRE(PlugTransport, ClosureModel):
     a_per_s : rate per radian of excess slope (1/(s rad)), default 105 = g / (gamma_dot cos theta_r d)
         with gamma_dot = 34 1/s and d = 3 mm (a one-bead-thick layer).
     theta_r_deg : repose angle theta_r (deg), default 23.5.
+
+    Examples
+    --------
+    >>> import math
+    >>> m = BCRE()
+    >>> float(m.flux(2.0)), float(m.exchange(math.radians(23.5), 2.0))  # at repose: no exchange
+    (600.0, 0.0)
     """
 
     name: ClassVar[str] = "bcre"
     kind: ClassVar[int] = KIND_BCRE
 
-    speed_mm_per_s: float = opt(300.0, doc="transport speed v (mm/s)", gt=0)
-    a_per_s: float = opt(105.0, doc="exchange rate a per radian of excess slope (1/s)", min=0)
-    theta_r_deg: float = opt(23.5, doc="repose angle theta_r (deg)", gt=0, lt=90)
+    speed_mm_per_s: float = param(300.0, doc="transport speed v (mm/s)", gt=0)
+    a_per_s: float = param(105.0, doc="exchange rate a per radian of excess slope (1/s)", min=0)
+    theta_r_deg: float = param(23.5, doc="repose angle theta_r (deg)", gt=0, lt=90)
 
     def exchange(self, theta_rad, R_mm):
         return self.a_per_s * np.asarray(R_mm, float) * (np.asarray(theta_rad, float) - math.radians(self.theta_r_deg))
@@ -422,14 +472,20 @@ class Boutreux(PlugTransport, ClosureModel):
     a_mm_per_s : exchange rate per radian (mm/(s rad)), default 314.6 = g / (gamma_dot cos theta_r)
         with gamma_dot = 34 1/s, theta_r = 23.5 deg.
     theta_r_deg : repose angle (deg), default 23.5.
+
+    Examples
+    --------
+    >>> import math
+    >>> float(Boutreux().exchange(math.radians(23.5), 5.0))  # mm/s, independent of R
+    0.0
     """
 
     name: ClassVar[str] = "boutreux"
     kind: ClassVar[int] = KIND_BOUTREUX
 
-    speed_mm_per_s: float = opt(300.0, doc="transport speed v (mm/s)", gt=0)
-    a_mm_per_s: float = opt(314.6, doc="exchange rate a per radian of excess slope (mm/s)", min=0)
-    theta_r_deg: float = opt(23.5, doc="repose angle theta_r (deg)", gt=0, lt=90)
+    speed_mm_per_s: float = param(300.0, doc="transport speed v (mm/s)", gt=0)
+    a_mm_per_s: float = param(314.6, doc="exchange rate a per radian of excess slope (mm/s)", min=0)
+    theta_r_deg: float = param(23.5, doc="repose angle theta_r (deg)", gt=0, lt=90)
 
     def exchange(self, theta_rad, R_mm):
         th = np.asarray(theta_rad, float)
@@ -448,32 +504,6 @@ MODELS: dict[str, type[ClosureModel]] = {
     cls.name: cls for cls in (Bonamy, Coulomb, Rajchenbach, Taberlet, BCRE, Boutreux)
 }
 """Model name (the ``closure.model`` key) -> dataclass."""
-
-
-def make_model(name: str, table: dict | None = None, *, source: str = "") -> ClosureModel:
-    """Build a closure model from its name and its ``[closure]`` parameters.
-
-    Parameters
-    ----------
-    name : str
-        One of :data:`MODELS` (``closure.model``).
-    table : dict
-        The other ``[closure]`` keys; a ``model`` key, if present, must agree with ``name``.
-    source : str
-        The config file's name, for error messages.
-
-    Raises
-    ------
-    ConfigError
-        Unknown model, unknown key, wrong type or out-of-range value (the message names
-        ``closure.KEY``).
-    """
-    where = f"{source}: " if source else ""
-    if name not in MODELS:
-        raise ConfigError(f"{where}closure.model = {name!r} is not one of {', '.join(map(repr, MODELS))}")
-    params = dict(table or {})
-    params.pop("model", None)
-    return section(MODELS[name], params, "closure", source=source)
 
 
 # --------------------------------------------------------------------------------------------

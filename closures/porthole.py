@@ -41,7 +41,7 @@ from scipy.optimize import brentq
 from scipy.spatial import cKDTree
 from scipy.stats import t as student_t
 
-from pipeline.errors import InputError
+from closures.exceptions import ClosureError
 
 log = logging.getLogger("drumflow")
 
@@ -403,11 +403,11 @@ def bead_volume_mm3(d_mm: float) -> float:
 
 def _check_cell(d_mm: float, gap_mm: float) -> None:
     if not (np.isfinite(d_mm) and d_mm > 0):
-        raise InputError(f"bead diameter must be > 0 mm, got {d_mm}")
+        raise ClosureError(f"bead diameter must be > 0 mm, got {d_mm}")
     if not (np.isfinite(gap_mm) and gap_mm >= d_mm):
-        raise InputError(f"gap ({gap_mm} mm) must be at least the bead diameter ({d_mm} mm)")
+        raise ClosureError(f"gap ({gap_mm} mm) must be at least the bead diameter ({d_mm} mm)")
     if gap_mm > 20 * d_mm:
-        raise InputError(f"gap ({gap_mm} mm) is more than 20 bead diameters: not a confined packing")
+        raise ClosureError(f"gap ({gap_mm} mm) is more than 20 bead diameters: not a confined packing")
 
 
 def simulate_packing(d_mm: float, gap_mm: float, width_mm: float, height_mm: float,
@@ -436,9 +436,9 @@ def simulate_packing(d_mm: float, gap_mm: float, width_mm: float, height_mm: flo
     """
     _check_cell(d_mm, gap_mm)
     if not width_mm >= 8 * d_mm:
-        raise InputError(f"packing width ({width_mm} mm) must be at least 8 bead diameters")
+        raise ClosureError(f"packing width ({width_mm} mm) must be at least 8 bead diameters")
     if not height_mm >= d_mm:
-        raise InputError(f"packing height ({height_mm} mm) must be at least one bead diameter")
+        raise ClosureError(f"packing height ({height_mm} mm) must be at least one bead diameter")
     nx = int(width_mm // d_mm)
     cs = width_mm / nx
     per_cell = cs * cs * gap_mm / bead_volume_mm3(d_mm)  # beads per (x, z) cell at rho = 1
@@ -523,19 +523,19 @@ def visible(centres: np.ndarray, d_mm: float, gap_mm: float,
     """
     c = np.asarray(centres, dtype=float)
     if c.ndim != 2 or c.shape[1] != 3:
-        raise InputError(f"centres must have shape (n, 3), got {c.shape}")
+        raise ClosureError(f"centres must have shape (n, 3), got {c.shape}")
     _check_cell(d_mm, gap_mm)
     n = len(c)
     if n == 0:
         return np.zeros(0, dtype=bool)
     tol = 1e-9 * d_mm
     if c[:, 1].min() < d_mm / 2 - tol or c[:, 1].max() > gap_mm - d_mm / 2 + tol:
-        raise InputError(f"bead centres must have y in [d/2, gap - d/2] = [{d_mm / 2}, {gap_mm - d_mm / 2}] mm")
+        raise ClosureError(f"bead centres must have y in [d/2, gap - d/2] = [{d_mm / 2}, {gap_mm - d_mm / 2}] mm")
     r = d_mm / 2
     x, y, z = c[:, 0], c[:, 1], c[:, 2] - c[:, 2].min()
     if period_x_mm is not None:
         if x.min() < 0 or x.max() >= period_x_mm:
-            raise InputError(f"x must lie in [0, {period_x_mm}) for a periodic cell")
+            raise ClosureError(f"x must lie in [0, {period_x_mm}) for a periodic cell")
         tree = cKDTree(np.column_stack([x, z]), boxsize=[period_x_mm, z.max() + d_mm + 1.0])
     else:
         tree = cKDTree(np.column_stack([x, z]))
@@ -560,6 +560,13 @@ class PortholeCurve:
     Arrays (shape (m,), sorted by ``rho_real``): ``rho_real``, ``rho_view``, ``k = rho_real /
     rho_view`` and its 95 % half-width ``k_ci95`` (block bootstrap).  ``method`` is how the
     fractions were lowered ("removal" or "contraction").
+
+    Examples
+    --------
+    >>> c = porthole_curve(3.0, 7.0, rho_values=(0.45, 0.5), n_packings=1, n_boot=20,
+    ...                    width_mm=30.0, height_mm=30.0)
+    >>> c.k.shape, c.method
+    ((2,), 'removal')
     """
 
     rho_real: np.ndarray
@@ -619,15 +626,22 @@ def porthole_curve(d_mm: float, gap_mm: float, rho_values=DEFAULT_RHO, seed: int
     Returns
     -------
     PortholeCurve
+
+    Examples
+    --------
+    >>> c = porthole_curve(3.0, 7.0, rho_values=(0.45, 0.5), n_packings=1, n_boot=20,
+    ...                    width_mm=30.0, height_mm=30.0)
+    >>> bool(((c.k > 1) & (c.k < 3)).all())  # the glass shows fewer beads than there are
+    True
     """
     if method not in METHODS:
-        raise InputError(f"porthole method must be one of {', '.join(METHODS)}, got {method!r}")
+        raise ClosureError(f"porthole method must be one of {', '.join(METHODS)}, got {method!r}")
     _check_cell(d_mm, gap_mm)
     width_mm = 50 * d_mm if width_mm is None else width_mm
     height_mm = 40 * d_mm if height_mm is None else height_mm
     z_lo, z_hi = 4 * d_mm, height_mm - 2 * d_mm
     if z_hi - z_lo < 2 * d_mm:
-        raise InputError(f"packing height ({height_mm} mm) leaves no bulk window: use at least 8 d")
+        raise ClosureError(f"packing height ({height_mm} mm) leaves no bulk window: use at least 8 d")
     n_blocks = max(1, int(width_mm // (5 * d_mm)))
     packings = [simulate_packing(d_mm, gap_mm, width_mm, height_mm, seed + i) for i in range(n_packings)]
     v_window = n_packings * width_mm * gap_mm * (z_hi - z_lo)
@@ -678,10 +692,18 @@ def fit_k(curve: PortholeCurve, rho_min: float = 0.5, rho_max: float = 0.57) -> 
     Returns
     -------
     (k, k_ci95) : tuple of float
+
+    Examples
+    --------
+    >>> c = porthole_curve(3.0, 7.0, rho_values=(0.45, 0.5), n_packings=1, n_boot=20,
+    ...                    width_mm=30.0, height_mm=30.0)
+    >>> k, ci = fit_k(c, 0.4, 0.57)
+    >>> 1 < k < 3 and ci >= 0
+    True
     """
     sel = (curve.rho_real >= rho_min) & (curve.rho_real <= rho_max)
     if not sel.any():
-        raise InputError(f"no k(rho) point with {rho_min} <= rho_real <= {rho_max}: the curve covers "
+        raise ClosureError(f"no k(rho) point with {rho_min} <= rho_real <= {rho_max}: the curve covers "
                          f"{curve.rho_real.min():.3f}-{curve.rho_real.max():.3f}")
     w = curve.rho_view[sel] ** 2
     k_i, ci_i = curve.k[sel], curve.k_ci95[sel]
@@ -710,10 +732,18 @@ def k_of_rho_view(rho_view, curve: PortholeCurve):
     -------
     float or np.ndarray
         k, so that rho_real = k * rho_view.
+
+    Examples
+    --------
+    >>> c = porthole_curve(3.0, 7.0, rho_values=(0.45, 0.5), n_packings=1, n_boot=20,
+    ...                    width_mm=30.0, height_mm=30.0)
+    >>> rho_view = float(c.rho_view[0])
+    >>> round(k_of_rho_view(rho_view, c) * rho_view, 6) == round(float(c.rho_real[0]), 6)
+    True
     """
     rv = np.asarray(rho_view, dtype=float)
     if np.any(rv[~np.isnan(rv)] < 0):
-        raise InputError("rho_view must be >= 0")
+        raise ClosureError("rho_view must be >= 0")
     xs = np.concatenate([[0.0], curve.rho_view])
     ks = np.concatenate([[1.0], curve.k])
     order = np.argsort(xs)
@@ -727,37 +757,11 @@ def k_of_rho_view(rho_view, curve: PortholeCurve):
 
 @functools.lru_cache(maxsize=8)
 def curve_for(d_mm: float, gap_mm: float, seed: int = 0, method: str = "removal") -> PortholeCurve:
-    """:func:`porthole_curve` with its defaults, computed once per process (for ``porthole_factor = "auto"``)."""
+    """:func:`porthole_curve` with its defaults, computed once per process (for ``porthole_factor = "auto"``).
+
+    Examples
+    --------
+    >>> curve_for.cache_info().maxsize  # computed once per (d, gap, seed, method) and process
+    8
+    """
     return porthole_curve(d_mm, gap_mm, seed=seed, method=method)
-
-
-def write_curve(group, curve: PortholeCurve, rho_fit: tuple[float, float] = (0.5, 0.57)) -> tuple[float, float]:
-    """Write a curve into an HDF5 group (datasets with units "1"; attrs k, k_ci95 fitted over rho_fit)."""
-    from pipeline.store.writer import write, write_fitted
-
-    for name in ("rho_real", "rho_view", "k", "k_ci95"):
-        write(group, name, getattr(curve, name), "1")
-    k, ci = fit_k(curve, *rho_fit)
-    write_fitted(group, "k", k, ci)
-    group.attrs["d_mm"] = curve.d_mm
-    group.attrs["gap_mm"] = curve.gap_mm
-    group.attrs["method"] = curve.method
-    group.attrs["rho_dense"] = curve.rho_dense
-    group.attrs["rho_fit_min"] = float(rho_fit[0])
-    group.attrs["rho_fit_max"] = float(rho_fit[1])
-    return k, ci
-
-
-def read_curve(path) -> PortholeCurve:
-    """Read the curve that ``drumflow porthole --out PATH`` wrote (group ``/porthole``)."""
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as f:
-            g = f["porthole"]
-            return PortholeCurve(rho_real=g["rho_real"][()], rho_view=g["rho_view"][()], k=g["k"][()],
-                                 k_ci95=g["k_ci95"][()], method=str(g.attrs["method"]),
-                                 d_mm=float(g.attrs["d_mm"]), gap_mm=float(g.attrs["gap_mm"]),
-                                 rho_dense=float(g.attrs.get("rho_dense", np.nan)))
-    except (OSError, KeyError) as exc:
-        raise InputError(f"{path}: not a porthole curve ({exc})") from None

@@ -1,6 +1,6 @@
 """The dynamic 1D finite-volume solver for the closed Saint-Venant equations (paper eqs. 18-21).
 
-Equations, in conservative form on an incline (notes, "Numerics that work")::
+Equations, in conservative form on an incline::
 
     d_t R + d_x q(R, theta) = Gamma(theta, R),     d_t H = -Gamma(theta, R),
     theta = theta0 + atan(-d_x H),
@@ -33,12 +33,12 @@ Time step: dt = cfl dx / max(max V, max c_bed), c_bed an upper bound of |d Gamma
 speed at which bed perturbations travel uphill is |d Gamma / d theta| / (1 + (d_x H)^2); see
 :func:`closures.models.kernel_bed_speed`).  The largest cfl each scheme holds is :data:`CFL_LIMIT`
 (1 for order 1, 1/2 for order 2; the measured break points are in docs/solver.md); a larger one is
-refused with a ConfigError.  If an exchange raised V so that the transport that follows would
+refused with a :class:`~closures.exceptions.ClosureError`.  If an exchange raised V so that the transport that follows would
 exceed the positivity bound V dt / dx <= CFL_LIMIT, the step is rejected and retaken with a
 smaller dt, so R >= 0 holds for every accepted cfl.
 
 Failure is loud: a non-finite value, a negative thickness beyond round-off, a vanishing time step or
-running out of steps raise :class:`SolverError` (an InputError: one line, exit status 2 in the CLI).
+running out of steps raise :class:`~closures.exceptions.SolverError` (a ClosureError: one line).
 Round-off negatives (|R| < 1e-10 (1 + max R)) are moved into the bed (R + H unchanged).
 
 The hot loops are compiled with numba; the pieces are kept apart in the style of pyclaw: a
@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from pipeline.errors import ConfigError, InputError
+from closures.exceptions import ClosureError, SolverError
 
 from closures.models import KIND_RICCATI, ClosureModel, kernel_bed_speed, kernel_exchange, kernel_exchange_step, kernel_flux, kernel_speed
 
@@ -67,26 +67,29 @@ PROBLEMS = ("plane", "heap")
 _OK, _MAX_STEPS, _NONFINITE, _NEGATIVE, _DT_UNDERFLOW = 0, 1, 2, 3, 4
 
 
-class SolverError(InputError):
-    """The solver could not continue (non-finite state, negative thickness, no progress)."""
-
-
 # --------------------------------------------------------------------------------------------
 # Grid, state, scheme, problem
 # --------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class Grid:
-    """A uniform 1D grid of ``cells`` finite volumes on [0, length_mm] along the incline."""
+    """A uniform 1D grid of ``cells`` finite volumes on [0, length_mm] along the incline.
+
+    Examples
+    --------
+    >>> g = Grid(100.0, 10)
+    >>> g.dx_mm, g.x_mm[:2]
+    (10.0, array([ 5., 15.]))
+    """
 
     length_mm: float
     cells: int
 
     def __post_init__(self):
         if not (self.length_mm > 0 and np.isfinite(self.length_mm)):
-            raise ConfigError(f"solver.length_mm = {self.length_mm} must be > 0")
+            raise ClosureError(f"solver.length_mm = {self.length_mm} must be > 0")
         if self.cells < 8:
-            raise ConfigError(f"solver.cells = {self.cells} must be >= 8")
+            raise ClosureError(f"solver.cells = {self.cells} must be >= 8")
 
     @property
     def dx_mm(self) -> float:
@@ -100,7 +103,15 @@ class Grid:
 
 @dataclass
 class State:
-    """The unknowns: layer thickness R and bed height H per cell (mm), at time t (s)."""
+    """The unknowns: layer thickness R and bed height H per cell (mm), at time t (s).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> s = State(np.full(10, 2.0), np.zeros(10), 0.0)
+    >>> s.mass_mm2(Grid(100.0, 10))
+    200.0
+    """
 
     R_mm: np.ndarray
     H_mm: np.ndarray
@@ -121,6 +132,11 @@ class Scheme:
     order : 1 (upwind, Euler, Lie splitting) or 2 (MUSCL, SSP-RK2, Strang splitting).
     limiter : slope limiter of the order-2 reconstruction: "minmod", "vanleer" or "mc".
     cfl : Courant number, 0 < cfl <= CFL_LIMIT[order].
+
+    Examples
+    --------
+    >>> Scheme(order=2, limiter="minmod", cfl=0.45).name
+    'finite-volume upwind Godunov, MUSCL-minmod, SSP-RK2, Strang splitting, exact exchange with midpoint slope'
     """
 
     order: int = 2
@@ -129,13 +145,13 @@ class Scheme:
 
     def __post_init__(self):
         if self.order not in CFL_LIMIT:
-            raise ConfigError(f"solver.order = {self.order} is not one of 1, 2")
+            raise ClosureError(f"solver.order = {self.order} is not one of 1, 2")
         if self.limiter not in LIMITERS:
-            raise ConfigError(f"solver.limiter = {self.limiter!r} is not one of {', '.join(map(repr, LIMITERS))}")
+            raise ClosureError(f"solver.limiter = {self.limiter!r} is not one of {', '.join(map(repr, LIMITERS))}")
         if not (self.cfl > 0 and np.isfinite(self.cfl)):
-            raise ConfigError(f"solver.cfl = {self.cfl} must be > 0")
+            raise ClosureError(f"solver.cfl = {self.cfl} must be > 0")
         if self.cfl > CFL_LIMIT[self.order]:
-            raise ConfigError(f"solver.cfl = {self.cfl} is beyond what the order-{self.order} scheme can hold "
+            raise ClosureError(f"solver.cfl = {self.cfl} is beyond what the order-{self.order} scheme can hold "
                               f"(<= {CFL_LIMIT[self.order]})")
 
     @property
@@ -152,6 +168,11 @@ class Problem:
 
     theta0_deg : the mean incline (deg).  q_in_mm2_per_s : the heap's feed.  H_foot_mm : the rigid
     bed height beyond the heap's outflow (used by the downhill bed slope of the last two cells).
+
+    Examples
+    --------
+    >>> Problem("plane", 30.0).periodic
+    True
     """
 
     kind: str
@@ -161,11 +182,11 @@ class Problem:
 
     def __post_init__(self):
         if self.kind not in PROBLEMS:
-            raise ConfigError(f"solver.problem = {self.kind!r} is not one of {', '.join(map(repr, PROBLEMS))}")
+            raise ClosureError(f"solver.problem = {self.kind!r} is not one of {', '.join(map(repr, PROBLEMS))}")
         if not (-90.0 < self.theta0_deg < 90.0):
-            raise ConfigError(f"bed.theta_deg = {self.theta0_deg} must be in (-90, 90)")
+            raise ClosureError(f"bed.theta_deg = {self.theta0_deg} must be in (-90, 90)")
         if not (self.q_in_mm2_per_s >= 0 and np.isfinite(self.q_in_mm2_per_s)):
-            raise ConfigError(f"initial.q_in_mm2_per_s = {self.q_in_mm2_per_s} must be >= 0")
+            raise ClosureError(f"initial.q_in_mm2_per_s = {self.q_in_mm2_per_s} must be >= 0")
 
     @property
     def periodic(self) -> bool:
@@ -533,7 +554,18 @@ def new_stats() -> np.ndarray:
 
 @dataclass(frozen=True)
 class Solver:
-    """Advances a :class:`State` with one closure model, scheme and problem on one grid."""
+    """Advances a :class:`State` with one closure model, scheme and problem on one grid.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from closures import Bonamy
+    >>> grid = Grid(200.0, 40)
+    >>> solver = Solver(model=Bonamy(), grid=grid, problem=Problem("plane", 30.0))
+    >>> sol = Controller(solver, 0.05).run(State(np.full(40, 5.0), np.zeros(40)))
+    >>> sol.R_mm.shape[1], bool(sol.mass_drift_rel < 1e-12)
+    (40, True)
+    """
 
     model: ClosureModel
     grid: Grid
@@ -543,7 +575,7 @@ class Solver:
 
     def __post_init__(self):
         if self.manufactured is not None and not self.problem.periodic:
-            raise ConfigError("a manufactured solution needs the periodic plane problem")
+            raise ClosureError("a manufactured solution needs the periodic plane problem")
 
     @property
     def R_in_mm(self) -> float:
@@ -557,11 +589,11 @@ class Solver:
         n = self.grid.cells
         for name, a in (("R_mm", state.R_mm), ("H_mm", state.H_mm)):
             if np.shape(a) != (n,):
-                raise ConfigError(f"initial {name} has shape {np.shape(a)}, expected ({n},)")
+                raise ClosureError(f"initial {name} has shape {np.shape(a)}, expected ({n},)")
             if not np.all(np.isfinite(a)):
                 raise SolverError(f"initial {name} is not finite at cell {int(np.flatnonzero(~np.isfinite(a))[0])}")
         if np.any(state.R_mm < 0):
-            raise ConfigError(f"initial R_mm is negative at cell {int(np.flatnonzero(state.R_mm < 0)[0])}")
+            raise ClosureError(f"initial R_mm is negative at cell {int(np.flatnonzero(state.R_mm < 0)[0])}")
 
     def advance(self, state: State, t_stop_s: float, max_steps: int, stats: np.ndarray) -> None:
         """Advance ``state`` in place to ``t_stop_s`` (stats from :func:`new_stats`, see :func:`_advance`)."""
@@ -595,6 +627,15 @@ class Solution:
     |integral (R + H) dx - initial - net boundary inflow| over the saved times / initial integral R dx;
     on a dry start, / the largest integral R dx saved); inflow_mm2, outflow_mm2 (m,): boundary fluxes
     integrated up to each saved time; scheme, order; rejected_steps (retaken with a smaller dt).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from closures import Bonamy
+    >>> solver = Solver(model=Bonamy(), grid=Grid(200.0, 40), problem=Problem("plane", 30.0))
+    >>> sol = Controller(solver, 0.05).run(State(np.full(40, 5.0), np.zeros(40)))
+    >>> sol.final.R_mm.shape
+    (40,)
     """
 
     x_mm: np.ndarray
@@ -617,7 +658,17 @@ class Solution:
 
 @dataclass(frozen=True)
 class Controller:
-    """Runs a solver from an initial state to t_end, saving every save_every_s (default t_end / 100)."""
+    """Runs a solver from an initial state to t_end, saving every save_every_s (default t_end / 100).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from closures import Bonamy
+    >>> solver = Solver(model=Bonamy(), grid=Grid(200.0, 40), problem=Problem("plane", 30.0))
+    >>> sol = Controller(solver, 0.1, save_every_s=0.05).run(State(np.full(40, 5.0), np.zeros(40)))
+    >>> sol.t_s
+    array([0.  , 0.05, 0.1 ])
+    """
 
     solver: Solver
     t_end_s: float
@@ -626,11 +677,11 @@ class Controller:
 
     def __post_init__(self):
         if not (self.t_end_s > 0 and np.isfinite(self.t_end_s)):
-            raise ConfigError(f"solver.t_end_s = {self.t_end_s} must be > 0")
+            raise ClosureError(f"solver.t_end_s = {self.t_end_s} must be > 0")
         if self.save_every_s is not None and not (0 < self.save_every_s <= self.t_end_s):
-            raise ConfigError(f"solver.save_every_s = {self.save_every_s} must be in (0, t_end_s]")
+            raise ClosureError(f"solver.save_every_s = {self.save_every_s} must be in (0, t_end_s]")
         if self.max_steps < 1:
-            raise ConfigError(f"solver.max_steps = {self.max_steps} must be >= 1")
+            raise ClosureError(f"solver.max_steps = {self.max_steps} must be >= 1")
 
     def save_times(self) -> np.ndarray:
         every = self.save_every_s or self.t_end_s / 100.0

@@ -1,6 +1,6 @@
 """The steady rotating drum as a forward model: a closure model in, H(X), S(X), R(x), theta(x) out.
 
-Frame (notes, "One frame for everything"): origin on the drum axis, X horizontal to the right, Z
+Frame: origin on the drum axis, X horizontal to the right, Z
 up, drum radius L = D/2.  The drum turns so that its right side rises; the layer flows down to the
 left from its top point P, on the wall at the right (X_P > 0), to the lower wall point Q.  x is the
 arc length along the interface from P, theta = atan(dH/dX) the local slope, R the layer thickness
@@ -17,7 +17,7 @@ with kappa = gamma_dot / (2 p) in the default ``coupling = "momentum"`` (eq. 14 
 p: the momentum balance d_x(R <v^2>) = F / rho with <v^2> = gamma_dot^2 R^2 / 3 and q = p R^2) and
 kappa = 1 in ``coupling = "mass"`` (the steady state of the dynamic equations d_t R + d_x q =
 Gamma).  Both are the same for the paper's closure p = gamma_dot / 2.  For the bonamy model this is
-the notes' slope law
+the slope law
 
     theta(X, H) = atan2(mu + a X, 1 - a H) + asin(b R^2 / sqrt((1 - a H)^2 + (mu + a X)^2)),
     a = kappa gamma_dot |Omega| / g,  b = eta gamma_dot^2 / (3 g),
@@ -50,7 +50,7 @@ import numpy as np
 from numba import njit
 from scipy.optimize import brentq
 
-from pipeline.errors import ConfigError, InputError
+from closures.exceptions import CataractingError, ClosureError
 
 from closures.models import KIND_BCRE, KIND_RICCATI, KIND_TABERLET, ClosureModel, kernel_exchange, kernel_thickness
 
@@ -58,10 +58,6 @@ COUPLINGS = ("momentum", "mass")
 
 _HALF_PI = 0.5 * math.pi
 _THETA_LIM = _HALF_PI - 1e-9
-
-
-class CataractingError(InputError):
-    """The thin-layer model has no steady state for these parameters (the slope law has no root)."""
 
 
 @dataclass(frozen=True)
@@ -96,6 +92,13 @@ class SteadyDrum:
         "momentum" or "mass" (see the module docstring).
     model : str
         The closure model's name.
+
+    Examples
+    --------
+    >>> from closures import Bonamy
+    >>> d = solve_steady_drum(Bonamy(p_per_s=14.0), 4.0, n_points=401)
+    >>> d.X_mm.shape, d.model
+    ((401,), 'bonamy')
     """
 
     X_mm: np.ndarray
@@ -352,7 +355,7 @@ def _upper_envelope(xs, zs, xq, fallback):
 
 def _kappa(model: ClosureModel, coupling: str) -> float:
     if coupling not in COUPLINGS:
-        raise ConfigError(f"drum.coupling = {coupling!r} is not one of {', '.join(map(repr, COUPLINGS))}")
+        raise ClosureError(f"drum.coupling = {coupling!r} is not one of {', '.join(map(repr, COUPLINGS))}")
     return model.momentum_coupling() if coupling == "momentum" else 1.0
 
 
@@ -441,19 +444,26 @@ def solve_steady_drum(model: ClosureModel, omega_rpm: float, diameter_mm: float 
 
     Raises
     ------
-    ConfigError
+    ClosureError
         Bad arguments (the message names the ``drum.*`` key).
     CataractingError
         No thin-layer steady state (the slope law has no solution): the drum cataracts.
+
+    Examples
+    --------
+    >>> from closures import Bonamy
+    >>> d = solve_steady_drum(Bonamy(p_per_s=14.0), 4.0, n_points=401)
+    >>> 25 < d.theta_centre_deg < 40, 0 < d.R_centre_mm < 30
+    (True, True)
     """
     if not (np.isfinite(omega_rpm) and omega_rpm > 0):
-        raise ConfigError(f"drum.omega_rpm = {omega_rpm} must be > 0 (the right side rises)")
+        raise ClosureError(f"drum.omega_rpm = {omega_rpm} must be > 0 (the right side rises)")
     if not (np.isfinite(diameter_mm) and diameter_mm > 0):
-        raise ConfigError(f"drum.diameter_mm = {diameter_mm} must be > 0")
+        raise ClosureError(f"drum.diameter_mm = {diameter_mm} must be > 0")
     if not (0.0 < fill < 1.0):
-        raise ConfigError(f"drum.fill = {fill} must be in (0, 1)")
+        raise ClosureError(f"drum.fill = {fill} must be in (0, 1)")
     if int(n_points) != n_points or n_points < 11:
-        raise ConfigError(f"drum.n_points = {n_points} must be an integer >= 11")
+        raise ClosureError(f"drum.n_points = {n_points} must be an integer >= 11")
     n = int(n_points)
     _check_feeds_at_p(model)
     kw = _kappa(model, coupling) * omega_rpm * math.pi / 30.0
@@ -521,7 +531,7 @@ def _assemble(model, tr: _Trace, omega_rpm, diameter_mm, fill, coupling) -> Stea
 
 
 # --------------------------------------------------------------------------------------------
-# Prescribed interfaces: the oracles of the notes
+# Prescribed interfaces: oracles for the tests
 # --------------------------------------------------------------------------------------------
 
 @njit(cache=True)

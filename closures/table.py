@@ -14,12 +14,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from pipeline.errors import InputError
 
 Z95 = 1.959963984540054
 
@@ -29,6 +27,16 @@ TABLE_SCALARS = ("gamma_dot_per_s", "lambda_creep_mm", "p_a_per_s", "p_b_per_s",
 
 @dataclass(frozen=True)
 class Estimate:
+    """A combined estimate: ``value`` with its 95 % half-width ``ci95`` (the value's units), from
+    ``n_runs`` runs whose scatter about the mean is ``birge`` = sqrt(chi^2 / dof) (1 for one run).
+
+    Examples
+    --------
+    >>> e = combine([1.0, 1.2], [0.2, 0.2])
+    >>> round(e.value, 3), e.n_runs
+    (1.1, 2)
+    """
+
     value: float
     ci95: float
     n_runs: int
@@ -36,7 +44,25 @@ class Estimate:
 
 
 def combine(values, ci95s) -> Estimate:
-    """Inverse-variance weighted mean of run estimates (NaNs ignored)."""
+    """Inverse-variance weighted mean of run estimates (NaNs ignored).
+
+    Parameters
+    ----------
+    values, ci95s : array_like, shape (n,)
+        The runs' estimates and their 95 % half-widths (same units).
+
+    Returns
+    -------
+    Estimate
+        The mean, its 95 % half-width (widened by the Birge ratio when the runs scatter more than
+        their intervals allow), the number of runs used and the Birge ratio.
+
+    Examples
+    --------
+    >>> e = combine([1.0, 1.0, float("nan")], [0.1, 0.1, 0.1])
+    >>> e.value, round(e.ci95, 4), e.n_runs
+    (1.0, 0.0707, 2)
+    """
     v = np.asarray(values, float)
     s = np.asarray(ci95s, float) / Z95
     ok = np.isfinite(v) & np.isfinite(s) & (s > 0)
@@ -88,7 +114,16 @@ def drum_centre(X_mm, H_mm, theta_deg, R_mm, omega_rpm: float) -> tuple[float, f
 
 @dataclass(frozen=True)
 class ClosureTable:
-    """The campaign's closures: combined scalars, one row per run, F1(theta) rows, measured profiles."""
+    """The campaign's closures: combined scalars, one row per run, F1(theta) rows, measured profiles.
+
+    Examples
+    --------
+    >>> t = build_table([RunRecord({"path": "s.h5", "kind": "slice", "omega_rpm": 2.0, "theta_deg": 30.0,
+    ...     "R_mm": 12.0, "R_mm_ci95": 0.2, "gamma_dot_per_s": 34.0, "gamma_dot_per_s_ci95": 1.0,
+    ...     "lambda_creep_mm": 7.6, "lambda_creep_mm_ci95": 0.5})])
+    >>> t.scalars["gamma_dot_per_s"].value, t.gamma_dot_independent
+    (34.0, 'undetermined')
+    """
 
     scalars: dict[str, Estimate]
     runs: pd.DataFrame
@@ -108,72 +143,72 @@ class ClosureTable:
         return "yes" if all(abs(b) <= hw for b, hw in slopes) else "no"
 
 
-def _attr(g, name, default=math.nan):
-    v = g.attrs.get(name, default)
-    return v.decode() if isinstance(v, bytes) else v
+@dataclass(frozen=True)
+class RunRecord:
+    """What one slice or drum output brings to the table.
+
+    Attributes
+    ----------
+    row : dict
+        The run's row: ``path``, ``kind`` ("slice" or "drum"), ``omega_rpm``, and its estimates
+        with ``_ci95`` (slice: theta_deg, R_mm, gamma_dot_per_s, lambda_creep_mm; drum: p_a_per_s,
+        p_b_per_s, mu, eta_per_m, mu_fitted_p, eta_fitted_p_per_m, rms_a_mm, rms_b_mm, best,
+        gamma_dot_drum_per_s, theta_centre_deg, R_centre_mm).
+    F1F2 : pandas.DataFrame or None
+        Drum runs: the F1(theta), F2 rows (theta_deg, F1_mm_per_s, F2_per_mm_per_s with _ci95,
+        omega_rpm).
+    profile : pandas.DataFrame or None
+        Drum runs: the measured profile (x_mm, X_mm, H_mm, theta_deg, R_mm, omega_rpm).
+
+    Examples
+    --------
+    >>> rec = RunRecord({"path": "s.h5", "kind": "slice", "omega_rpm": 2.0, "theta_deg": 30.0, "R_mm": 12.0,
+    ...                  "R_mm_ci95": 0.2, "gamma_dot_per_s": 34.0, "gamma_dot_per_s_ci95": 1.0,
+    ...                  "lambda_creep_mm": 7.6, "lambda_creep_mm_ci95": 0.5})
+    >>> rec.row["kind"]
+    'slice'
+    """
+
+    row: dict
+    F1F2: pd.DataFrame | None = None
+    profile: pd.DataFrame | None = field(default=None, repr=False)
 
 
-def read_run(path: Path) -> tuple[dict, pd.DataFrame | None, pd.DataFrame | None]:
-    """One output's row for the table, its F1F2 rows and its measured profile (drum runs)."""
-    import h5py
+def build_table(records: list[RunRecord]) -> ClosureTable:
+    """Combine the runs of a campaign into its closure table.
 
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise InputError(f"{path}: not a readable HDF5 file ({exc})") from None
-    with f:
-        if "slice" not in f and "closures" not in f:
-            raise InputError(f"{path}: neither a slice nor a drum result (no /slice, no /closures)")
-        row = {"path": str(path)}
-        f12 = prof = None
-        if "slice" in f:
-            s = f["slice"]
-            row.update(kind="slice", theta_deg=float(_attr(s, "theta_deg")), R_mm=float(_attr(s, "R_mm")),
-                       R_mm_ci95=float(_attr(s, "R_mm_ci95")))
-            for k in ("gamma_dot_per_s", "lambda_creep_mm"):
-                row[k], row[k + "_ci95"] = float(_attr(s, k)), float(_attr(s, k + "_ci95"))
-            cfg = str(f.attrs.get("config", ""))
-            row["omega_rpm"] = _omega_from_config(cfg)
-        if "interfaces" in f and "closures" in f:
-            c = f["closures"]
-            row.update(kind="drum", omega_rpm=float(_attr(c, "omega_rpm")), best=str(_attr(c, "best", "")))
-            for k in ("p_a_per_s", "p_b_per_s", "mu", "eta_per_m", "mu_fitted_p", "eta_fitted_p_per_m"):
-                row[k], row[k + "_ci95"] = float(_attr(c, k)), float(_attr(c, k + "_ci95"))
-            row["rms_a_mm"], row["rms_b_mm"] = float(_attr(c, "rms_a_mm")), float(_attr(c, "rms_b_mm"))
-            row["gamma_dot_drum_per_s"] = float(_attr(c, "gamma_dot_per_s"))
-            if "F1F2" in c:
-                g = c["F1F2"]
-                f12 = pd.DataFrame({k: g[k][:] for k in ("theta_deg", "F1_mm_per_s", "F1_mm_per_s_ci95",
-                                                         "F2_per_mm_per_s", "F2_per_mm_per_s_ci95")})
-                f12["omega_rpm"] = row["omega_rpm"]
-            cv = f["interfaces/curvilinear"]
-            prof = pd.DataFrame({k: cv[k][:] for k in ("x_mm", "X_mm", "H_mm", "theta_deg", "R_mm")})
-            prof["omega_rpm"] = row["omega_rpm"]
-            row["theta_centre_deg"], row["R_centre_mm"] = drum_centre(prof.X_mm, prof.H_mm, prof.theta_deg,
-                                                                      prof.R_mm, row["omega_rpm"])
-        return row, f12, prof
+    Parameters
+    ----------
+    records : list of RunRecord
+        One per slice or drum output (``pipeline.store.closure_table.read_run`` reads them).
 
+    Returns
+    -------
+    ClosureTable
+        Combined scalars (inverse-variance means, 95 % intervals widened by the Birge ratio), the
+        runs, the F1F2 rows, the profiles, the slopes of gamma_dot against R (1/(s mm)) and theta
+        (1/(s deg)) and the favoured flux scenario.
 
-def _omega_from_config(text: str) -> float:
-    import tomllib
-
-    try:
-        v = tomllib.loads(text).get("drum", {}).get("omega_rpm")
-    except tomllib.TOMLDecodeError:
-        return math.nan
-    return float(v) if v is not None else math.nan
-
-
-def closure_table(paths: list[str | Path]) -> ClosureTable:
-    """Combine slice and drum outputs into the campaign's closure table."""
-    rows, f12s, profs = [], [], []
-    for p in paths:
-        row, f12, prof = read_run(Path(p))
-        rows.append(row)
-        if f12 is not None:
-            f12s.append(f12)
-        if prof is not None:
-            profs.append(prof)
+    Examples
+    --------
+    >>> rows = [RunRecord({"path": f"s{i}.h5", "kind": "slice", "omega_rpm": 2.0, "theta_deg": th,
+    ...                    "R_mm": R, "R_mm_ci95": 0.2, "gamma_dot_per_s": 34.0, "gamma_dot_per_s_ci95": 1.0,
+    ...                    "lambda_creep_mm": 7.6, "lambda_creep_mm_ci95": 0.5})
+    ...         for i, (th, R) in enumerate([(30.0, 10.0), (33.0, 12.0), (36.0, 14.0)])]
+    >>> t = build_table(rows)
+    >>> round(t.scalars["gamma_dot_per_s"].value, 3), t.scalars["gamma_dot_per_s"].n_runs
+    (34.0, 3)
+    >>> t.gamma_dot_independent
+    'yes'
+    """
+    rows, f12s, profs, paths = [], [], [], []
+    for rec in records:
+        rows.append(rec.row)
+        paths.append(rec.row.get("path", ""))
+        if rec.F1F2 is not None:
+            f12s.append(rec.F1F2)
+        if rec.profile is not None:
+            profs.append(rec.profile)
     runs = pd.DataFrame(rows)
     sl = runs[runs.kind == "slice"] if "kind" in runs else runs.iloc[:0]
     dr = runs[runs.kind == "drum"] if "kind" in runs else runs.iloc[:0]
@@ -230,27 +265,6 @@ def to_markdown(t: ClosureTable) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_table(f, t: ClosureTable) -> None:
-    """``/closures`` attrs (each scalar with _ci95), ``/closures/runs``, ``F1F2`` and ``profiles`` tables."""
-    from pipeline.store.writer import write, write_fitted
-
-    g = f.create_group("closures")
-    for k, e in t.scalars.items():
-        write_fitted(g, k, e.value, e.ci95)
-        g.attrs[k + "_n_runs"] = e.n_runs
-    g.attrs["best"] = t.best
-    g.attrs["gamma_dot_independent"] = t.gamma_dot_independent
-    write_fitted(g, "gamma_dot_vs_R_per_s_per_mm", *t.gamma_dot_vs_R)
-    write_fitted(g, "gamma_dot_vs_theta_per_s_per_deg", *t.gamma_dot_vs_theta)
-    for name, df in (("runs", t.runs), ("F1F2", t.F1F2), ("profiles", t.profiles)):
-        sub = g.create_group(name)
-        for c in df.columns:
-            data = df[c].to_numpy()
-            if data.dtype == object:
-                data = np.array([str(v) if v == v else "" for v in data], dtype=h5str())
-            write(sub, c, data, units_of(c))
-
-
 SUFFIX_UNITS = (("_per_mm_per_s", "1/(mm s)"), ("_mm_per_s", "mm/s"), ("_per_s_per_mm", "1/(s mm)"),
                 ("_per_s_per_deg", "1/(s deg)"), ("_per_s", "1/s"), ("_per_m", "1/m"), ("_mm", "mm"),
                 ("_deg", "deg"), ("_rpm", "rpm"))
@@ -263,9 +277,3 @@ def units_of(column: str) -> str:
         if base.endswith(suffix):
             return units
     return "1"
-
-
-def h5str():
-    import h5py
-
-    return h5py.string_dtype()

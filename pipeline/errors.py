@@ -1,9 +1,12 @@
 """Errors a user can act on.
 
 Every problem with the user's input (frames, config, an existing output) is raised as an
-:class:`InputError`; the CLI prints its one-line message and exits with status 2, without a
-traceback.  Anything else is a bug and keeps its traceback.
+:class:`InputError`; a model, solver or fit input outside its domain is raised by the physics as a
+:class:`closures.exceptions.ClosureError`.  The CLI prints the one-line message of any of
+:data:`USER_ERRORS` and exits with status 2, without a traceback.  Anything else is a bug and keeps
+its traceback.
 """
+from closures.exceptions import ClosureError
 
 
 class InputError(Exception):
@@ -15,3 +18,7 @@ class InputError(Exception):
 
 class ConfigError(InputError):
     """A scene, solver or campaign config is wrong; the message names the key."""
+
+
+USER_ERRORS = (InputError, ClosureError)
+"""The errors the CLI prints as one line with exit status 2."""

@@ -1,7 +1,7 @@
 """Synthetic half-drum movies: a static bed turning with the drum, a flowing layer streaming downhill.
 
 The scene is the paper's section V set-up filmed by halves (480 x 400 px at 0.468 mm/px, 250 Hz,
-512 frames).  Everything is built in the gravity frame of ``../shared/notes/physics.md``: origin on
+512 frames).  Everything is built in the gravity frame: origin on
 the drum axis, X to the right, Z up, millimetres; for omega > 0 the drum turns counter-clockwise
 (its right side rises) and the layer flows down to the left from its top point P on the right wall.
 A negative omega mirrors the scene (X -> -X).
@@ -38,11 +38,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.config.schema import dump_toml, opt, section
-from pipeline.errors import ConfigError, InputError
-from pipeline.store.writer import atomic_h5, write
-from pipeline.config.scene import scene_from_doc
+import h5py
 
+from closures.params import check_params, param
+
+from synthetic.movie import RenderError
+from synthetic.movie import MovieScene, from_table, write_dataset, write_scene_toml
 from synthetic.spots import camera, draw_spots
 
 log = logging.getLogger("drumflow")
@@ -53,39 +54,55 @@ THETA_FLOOR_B_DEG = 3.0  # law (b) is singular at theta <= 0: sin(theta) is floo
 
 @dataclass(frozen=True, kw_only=True)
 class DrumRender:
-    """The ``[render]`` table of a drum scene: the model and the camera."""
-    interface: str = opt("straight", doc="straight (a chord) or curved (the steady slope law)",
+    """The ``[render]`` table of a drum scene: the model and the camera.
+
+    Examples
+    --------
+    >>> DrumRender(interface="curved").scenario
+    'a'
+    """
+    interface: str = param("straight", doc="straight (a chord) or curved (the steady slope law)",
                          choices=("straight", "curved"))
-    scenario: str = opt("a", doc="closure of the thickness: a (q = p R^2) or b (q = p R^2 sqrt(sin theta))",
+    scenario: str = param("a", doc="closure of the thickness: a (q = p R^2) or b (q = p R^2 sqrt(sin theta))",
                         choices=("a", "b"))
-    p_per_s: float = opt(14.0, doc="closure coefficient p (s^-1)", gt=0)
-    theta_deg: float = opt(31.0, doc="slope of the straight chord (deg)", gt=0, lt=80)
-    r0_mm: float = opt(5.0, doc="distance of the straight chord below the axis (mm)", min=0)
-    fill: float = opt(0.5, doc="fill fraction of the drum for the curved interface", gt=0, lt=1)
-    mu: float = opt(0.4348, doc="basal friction coefficient of the slope law (tan 23.5 deg)", min=0)
-    eta_per_m: float = opt(10.0, doc="side-wall friction coefficient eta of the slope law (m^-1)", min=0)
-    gamma_dot_per_s: float = opt(34.0, doc="shear rate of the slope law; written to [closure] of the scene",
+    p_per_s: float = param(14.0, doc="closure coefficient p (s^-1)", gt=0)
+    theta_deg: float = param(31.0, doc="slope of the straight chord (deg)", gt=0, lt=80)
+    r0_mm: float = param(5.0, doc="distance of the straight chord below the axis (mm)", min=0)
+    fill: float = param(0.5, doc="fill fraction of the drum for the curved interface", gt=0, lt=1)
+    mu: float = param(0.4348, doc="basal friction coefficient of the slope law (tan 23.5 deg)", min=0)
+    eta_per_m: float = param(10.0, doc="side-wall friction coefficient eta of the slope law (m^-1)", min=0)
+    gamma_dot_per_s: float = param(34.0, doc="shear rate of the slope law; written to [closure] of the scene",
                                  gt=0)
-    half: str = opt("right", doc="the half filmed: left, right or both (two views)",
+    half: str = param("right", doc="the half filmed: left, right or both (two views)",
                     choices=("left", "right", "both"))
-    width_px: int = opt(480, doc="frame width (px)", min=16)
-    height_px: int = opt(400, doc="frame height (px)", min=16)
-    n_frames: int = opt(512, doc="number of frames", min=2)
-    seed: int = opt(0, doc="random seed (packing, injection, noise)", min=0)
-    left_centre_px: tuple[float, float] | None = opt(None, doc="drum axis in the left view [COL, ROW]; default frames the layer")
-    right_centre_px: tuple[float, float] | None = opt(None, doc="drum axis in the right view [COL, ROW]; default frames the layer")
-    highlight_sigma_px: float = opt(1.0, doc="Gaussian width of a bead highlight (px)", gt=0, max=1.6)
-    brightness: float = opt(170.0, doc="peak grey level of a highlight", gt=0, max=255)
-    glow: float = opt(0.12, doc="amplitude of the faint bead body relative to the highlight", min=0, max=1)
-    noise_grey: float = opt(2.0, doc="camera read noise (grey levels, rms)", min=0)
-    background_grey: float = opt(6.0, doc="grey level of the empty drum", min=0, max=255)
-    rim_grey: float = opt(60.0, doc="grey level outside the drum's disc (its frame)", min=0, max=255)
-    substeps: int = opt(4, doc="RK2 sub-steps per frame for the flowing beads", min=1)
+    width_px: int = param(480, doc="frame width (px)", min=16)
+    height_px: int = param(400, doc="frame height (px)", min=16)
+    n_frames: int = param(512, doc="number of frames", min=2)
+    seed: int = param(0, doc="random seed (packing, injection, noise)", min=0)
+    left_centre_px: tuple[float, float] | None = param(None, doc="drum axis in the left view [COL, ROW]; default frames the layer")
+    right_centre_px: tuple[float, float] | None = param(None, doc="drum axis in the right view [COL, ROW]; default frames the layer")
+    highlight_sigma_px: float = param(1.0, doc="Gaussian width of a bead highlight (px)", gt=0, max=1.6)
+    brightness: float = param(170.0, doc="peak grey level of a highlight", gt=0, max=255)
+    glow: float = param(0.12, doc="amplitude of the faint bead body relative to the highlight", min=0, max=1)
+    noise_grey: float = param(2.0, doc="camera read noise (grey levels, rms)", min=0)
+    background_grey: float = param(6.0, doc="grey level of the empty drum", min=0, max=255)
+    rim_grey: float = param(60.0, doc="grey level outside the drum's disc (its frame)", min=0, max=255)
+    substeps: int = param(4, doc="RK2 sub-steps per frame for the flowing beads", min=1)
+
+    def __post_init__(self):
+        check_params(self, "render", RenderError)
 
 
 @dataclass(frozen=True)
 class DrumTruth:
-    """The model's profiles from P (top, x = 0) to Q, gravity frame, mm; S is the surface above X."""
+    """The model's profiles from P (top, x = 0) to Q, gravity frame, mm; S is the surface above X.
+
+    Examples
+    --------
+    >>> t = model_truth(DrumRender(), 4.0, 450.0, n_points=101)
+    >>> t.X_mm.shape, bool(t.R_mm.max() > 0)
+    ((101,), True)
+    """
     X_mm: np.ndarray
     H_mm: np.ndarray
     S_mm: np.ndarray
@@ -107,7 +124,7 @@ def straight_interface(theta_deg: float, r0_mm: float, radius_mm: float, n: int 
     X_mm, H_mm, x_mm : (n,) arrays; x = 0 at the upper wall point P, growing downhill.
     """
     if r0_mm >= radius_mm:
-        raise ConfigError(f"render.r0_mm = {r0_mm} must be smaller than the drum radius {radius_mm} mm")
+        raise RenderError(f"render.r0_mm = {r0_mm} must be smaller than the drum radius {radius_mm} mm")
     th = math.radians(theta_deg)
     half_chord = math.sqrt(radius_mm ** 2 - r0_mm ** 2)
     s = np.linspace(half_chord, -half_chord, n)  # distance from the chord's midpoint, uphill positive
@@ -162,6 +179,13 @@ def model_truth(r: DrumRender, omega_rpm: float, diameter_mm: float, n_points: i
 
     For omega < 0 the scene is mirrored (X -> -X); ``theta_deg`` keeps the canonical sign (the
     downhill slope of the layer, > 0 where it flows down).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = model_truth(DrumRender(theta_deg=31.0), 4.0, 450.0, n_points=101)
+    >>> bool(np.allclose(t.theta_deg, 31.0))  # a straight chord
+    True
     """
     L = diameter_mm / 2.0
     omega = omega_rpm * RPM
@@ -192,13 +216,10 @@ def steady_interface(r: DrumRender, omega_rpm: float, diameter_mm: float, n_poin
 
     Uses :func:`closures.steady_drum.solve_steady_drum`; returns X_mm, H_mm, x_mm from P to Q.
     """
-    try:
-        from closures.models import make_model
-        from closures.steady_drum import solve_steady_drum
-    except ModuleNotFoundError as exc:  # pragma: no cover - depends on the solver helper's module
-        raise ConfigError(f"render.interface = \"curved\" needs closures.steady_drum ({exc})") from None
-    model = make_model("bonamy", {"mu": r.mu, "eta_per_m": r.eta_per_m,
-                                  "gamma_dot_per_s": r.gamma_dot_per_s, "p_per_s": r.p_per_s})
+    from closures.models import Bonamy
+    from closures.steady_drum import solve_steady_drum
+
+    model = Bonamy(mu=r.mu, eta_per_m=r.eta_per_m, gamma_dot_per_s=r.gamma_dot_per_s, p_per_s=r.p_per_s)
     sd = solve_steady_drum(model, omega_rpm, diameter_mm, r.fill, n_points)
     X, H, x = (np.asarray(a, float) for a in (sd.X_mm, sd.H_mm, sd.x_mm))
     return X, H, x - x[0]
@@ -395,18 +416,25 @@ def default_centre(truth: DrumTruth, side: str, shape: tuple[int, int], px_mm: f
 
 def write_truth(path: Path, truth: DrumTruth, attrs: dict) -> None:
     """``truth.h5``: /truth/X_mm, H_mm, S_mm, x_mm, R_mm, theta_deg, q_mm2_per_s and the parameters."""
-    with atomic_h5(path, force=True) as f:
-        g = f.create_group("truth")
-        for name, units in (("X_mm", "mm"), ("H_mm", "mm"), ("S_mm", "mm"), ("x_mm", "mm"),
-                            ("R_mm", "mm"), ("theta_deg", "deg"), ("q_mm2_per_s", "mm^2/s")):
-            write(g, name, getattr(truth, name), units)
-        for k, v in attrs.items():
-            if v is None:
-                continue
-            g.attrs[k] = np.asarray(v) if isinstance(v, (list, tuple)) else v
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with h5py.File(tmp, "w") as f:
+            g = f.create_group("truth")
+            for name, units in (("X_mm", "mm"), ("H_mm", "mm"), ("S_mm", "mm"), ("x_mm", "mm"),
+                                ("R_mm", "mm"), ("theta_deg", "deg"), ("q_mm2_per_s", "mm^2/s")):
+                write_dataset(g, name, getattr(truth, name), units)
+            for k, v in attrs.items():
+                if v is None:
+                    continue
+                g.attrs[k] = np.asarray(v) if isinstance(v, (list, tuple)) else v
+        tmp.replace(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
-def render(doc: dict, out_dir: Path, *, force: bool = False, progress: bool = False) -> None:
+def render(doc: dict, out_dir: Path, *, force: bool = False, progress: bool = False) -> Path:
     """Render a half-drum movie (or both halves) and its ground truth.
 
     Parameters
@@ -420,24 +448,33 @@ def render(doc: dict, out_dir: Path, *, force: bool = False, progress: bool = Fa
         in, ``[closure] gamma_dot_per_s`` from the model) and ``truth.h5``.
     force : bool
         Replace frames already in the output folders.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> doc = {"scene": {"kind": "drum", "fps": 250.0, "pixel_size_mm": 0.468}, "beads": {"diameter_mm": 3.0},
+    ...        "drum": {"omega_rpm": 4.0}, "render": {"n_frames": 2, "width_px": 64, "height_px": 48}}
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     render(doc, Path(tmp)).name
+    'scene.toml'
     """
     out_dir = Path(out_dir)
-    scene = scene_from_doc(doc, source="render")
-    if scene.scene.kind != "drum":
-        raise ConfigError("render: scene.kind must be \"drum\" for the drum renderer")
-    r = section(DrumRender, doc.get("render"), "render", source="render")
-    if scene.drum.omega_rpm is None:
-        raise ConfigError("render: drum.omega_rpm is required to render a drum")
-    omega_rpm = scene.drum.omega_rpm
+    scene = MovieScene.from_doc(doc)
+    if scene.kind != "drum":
+        raise RenderError("render: scene.kind must be \"drum\" for the drum renderer")
+    r = from_table(DrumRender, doc.get("render"), "render")
+    if scene.omega_rpm is None or scene.omega_rpm == 0:
+        raise RenderError("render: drum.omega_rpm (not 0) is required to render a drum")
+    omega_rpm = scene.omega_rpm
     omega = omega_rpm * RPM
-    L = scene.drum.diameter_mm / 2
-    px = scene.scene.pixel_size_mm
-    dt = 1.0 / scene.scene.fps
-    d = scene.beads.diameter_mm
+    L = scene.drum_diameter_mm / 2
+    px = scene.pixel_size_mm
+    dt = 1.0 / scene.fps
+    d = scene.diameter_mm
     shape = (r.height_px, r.width_px)
     rng = np.random.default_rng(r.seed)
 
-    truth = model_truth(r, omega_rpm, scene.drum.diameter_mm)
+    truth = model_truth(r, omega_rpm, scene.drum_diameter_mm)
     sign = 1.0 if omega_rpm > 0 else -1.0
     th_c = np.radians(truth.theta_deg)  # the slope is stored as in the canonical frame (> 0 downhill)
     flow = LayerFlow(truth.X_mm * sign, truth.H_mm, truth.x_mm, truth.R_mm, th_c, r.p_per_s,
@@ -447,8 +484,8 @@ def render(doc: dict, out_dir: Path, *, force: bool = False, progress: bool = Fa
     views = []
     for side in sides:
         given = getattr(r, f"{side}_centre_px")
-        if r.half != "both" and scene.drum.centre_px is not None:
-            given = scene.drum.centre_px
+        if r.half != "both" and scene.centre_px is not None:
+            given = scene.centre_px
         centre = tuple(map(float, given)) if given is not None else default_centre(truth, side, shape, px, L)
         frames_dir = out_dir / "frames" if r.half != "both" else out_dir / side / "frames"
         views.append(View(side, centre, frames_dir))
@@ -456,7 +493,7 @@ def render(doc: dict, out_dir: Path, *, force: bool = False, progress: bool = Fa
         v.frames_dir.mkdir(parents=True, exist_ok=True)
         old = sorted(v.frames_dir.glob("frame_*.png"))
         if old and not force:
-            raise InputError(f"{v.frames_dir}: frames exist (use --force to replace them)")
+            raise RenderError(f"{v.frames_dir}: frames exist (use --force to replace them)")
         for p in old:
             p.unlink()
 
@@ -503,12 +540,12 @@ def render(doc: dict, out_dir: Path, *, force: bool = False, progress: bool = Fa
     else:
         out_doc["scene"]["frames"] = "frames"
         out_doc["drum"]["centre_px"] = list(views[0].centre_px)
-    (out_dir / "scene.toml").write_text(
-        "# rendered by synthetic.drum_movie; truth in truth.h5\n" + dump_toml(out_doc))
+    write_scene_toml(out_dir / "scene.toml", out_doc, "rendered by synthetic.drum_movie; truth in truth.h5")
     attrs = {k: v for k, v in asdict(r).items()}
-    attrs.update(omega_rpm=omega_rpm, diameter_mm=scene.drum.diameter_mm, pixel_size_mm=px,
-                 fps=scene.scene.fps, bead_diameter_mm=d, theta_floor_b_deg=THETA_FLOOR_B_DEG)
+    attrs.update(omega_rpm=omega_rpm, diameter_mm=scene.drum_diameter_mm, pixel_size_mm=px,
+                 fps=scene.fps, bead_diameter_mm=d, theta_floor_b_deg=THETA_FLOOR_B_DEG)
     for v in views:
         attrs[f"{v.name}_centre_px"] = list(v.centre_px)
     write_truth(out_dir / "truth.h5", truth, attrs)
     log.debug("rendered %d frames of %s to %s", r.n_frames, "+".join(sides), out_dir)
+    return out_dir / "scene.toml"

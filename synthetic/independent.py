@@ -1,7 +1,7 @@
 """Independent synthetic movies: a second renderer, written from the physical description alone.
 
-This module shares no code and no modelling choices with ``synthetic/slice.py``,
-``synthetic/drum.py`` or ``pipeline/``: it exists to catch errors those might share. It renders
+This module shares no code and no modelling choices with :mod:`synthetic.slice_movie`,
+:mod:`synthetic.drum_movie` or the pipeline: it exists to catch errors those might share. It renders
 
 - an elementary-slice movie (section IV of the paper): a disordered quasi-2D packing of beads,
   two beads deep between glass plates, sheared with the measured velocity law, seen through the
@@ -23,6 +23,7 @@ gradient, bias, read and shot noise, and rounds to 8 bits.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 from dataclasses import dataclass
@@ -35,8 +36,7 @@ import numpy as np
 from scipy.optimize import brentq
 from scipy.spatial import cKDTree
 
-from pipeline.errors import InputError
-from pipeline.store.writer import atomic_h5, write
+from synthetic.movie import RenderError
 
 __all__ = [
     "BeadLook",
@@ -358,7 +358,7 @@ def _cell_grid(x_lo: float, x_hi: float, z_lo: float, z_hi: float, d_min: float,
     if periodic:
         nx = int(span // d_min)
         if nx < 3:
-            raise InputError(f"periodic box of {span:.1f} mm is too short for beads of {d_min:.2f} mm")
+            raise RenderError(f"periodic box of {span:.1f} mm is too short for beads of {d_min:.2f} mm")
         cell = span / nx
     else:
         cell = 1.05 * d_min
@@ -600,7 +600,7 @@ class SliceDynamics:
 
 
 def _check_slice_args(**a) -> None:
-    """Raise InputError naming the first parameter out of range."""
+    """Raise RenderError naming the first parameter out of range."""
     checks = [
         ("n_frames", a["n_frames"] >= 2), ("theta_deg", 0 < a["theta_deg"] < 90),
         ("flow_direction", a["flow_direction"] in (1, -1)), ("gamma_dot_per_s", a["gamma_dot_per_s"] > 0),
@@ -615,7 +615,28 @@ def _check_slice_args(**a) -> None:
     ]
     for name, ok in checks:
         if not ok:
-            raise InputError(f"render_independent_slice: {name} = {a[name]!r} is out of range")
+            raise RenderError(f"render_independent_slice: {name} = {a[name]!r} is out of range")
+
+
+@contextlib.contextmanager
+def _truth_file(path: Path):
+    """An HDF5 file written beside ``path`` and renamed onto it when complete."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with h5py.File(tmp, "w") as f:
+            yield f
+        tmp.replace(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write(group, name: str, data, units: str) -> None:
+    """A dataset with its ``units`` attribute (intermediate groups created)."""
+    arr = np.asarray(data)
+    kw = {"compression": "gzip", "compression_opts": 1, "shuffle": True} if arr.size > 4096 else {}
+    group.create_dataset(name, data=arr, **kw).attrs["units"] = units
 
 
 def _prepare_out_dir(out_dir: Path, force: bool) -> Path:
@@ -624,7 +645,7 @@ def _prepare_out_dir(out_dir: Path, force: bool) -> Path:
     frames = out_dir / "frames"
     old = sorted(frames.glob("frame_*.png")) if frames.is_dir() else []
     if (old or (out_dir / "truth.h5").exists()) and not force:
-        raise InputError(f"{out_dir} already holds a movie (use force=True to replace it)")
+        raise RenderError(f"{out_dir} already holds a movie (use force=True to replace it)")
     for f in old:
         f.unlink()
     frames.mkdir(parents=True, exist_ok=True)
@@ -679,6 +700,14 @@ def render_independent_slice(out_dir: Path, *, seed: int = 0, n_frames: int = 20
     curve); ``/density/z_mm``, ``rho``, ``rho_view``, ``n_view`` (from the truth, in layers one d
     wide with tops at z = 0, -d, ...); root attrs of the parameters. A bead that wraps around the
     periodic box gets a new id. Returns ``out_dir``.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     out = render_independent_slice(Path(tmp), n_frames=2, width_px=64, height_px=48)
+    ...     sorted(p.name for p in Path(tmp).iterdir())
+    ['frames', 'scene.toml', 'truth.h5']
     """
     _check_slice_args(n_frames=n_frames, theta_deg=theta_deg, flow_direction=flow_direction,
                       gamma_dot_per_s=gamma_dot_per_s, R_mm=R_mm, lambda_creep_mm=lambda_creep_mm,
@@ -702,7 +731,7 @@ def render_independent_slice(out_dir: Path, *, seed: int = 0, n_frames: int = 20
     if z_lo > -R_mm - 2 * d:
         z_lo = -R_mm - 2 * d  # always keep some bed under the layer
     if z_hi < -d:
-        raise InputError(f"render_independent_slice: centre_z_mm = {z_c} puts the free surface out of view")
+        raise RenderError(f"render_independent_slice: centre_z_mm = {z_c} puts the free surface out of view")
     length = x_hi - x_lo
     view = SliceView(theta_deg, flow_direction, px, width_px, height_px, length / 2, z_c)
     pos, lid = _slice_initial_packing(rng, length, z_lo, R_mm, d, gap, phi_layer, phi_bed, d_min)
@@ -830,7 +859,7 @@ def _write_slice_truth(out_dir: Path, beads: dict, density: dict, law: dict, par
                  z_mm="mm", depth_mm="mm")
     dtypes = dict(frame=np.int32, id=np.int64, visible=np.int8)
     z = np.linspace(params["box_bottom_z_mm"], 0.0, 801)
-    with atomic_h5(out_dir / "truth.h5", force=True) as f:
+    with _truth_file(out_dir / "truth.h5") as f:
         for name, data in beads.items():
             write(f, f"beads/{name}", np.asarray(data, dtype=dtypes.get(name, np.float64)), units[name])
         write(f, "profile/z_mm", z, "mm")
@@ -920,7 +949,7 @@ def drum_chord_geometry(*, diameter_mm: float, bead_diameter_mm: float, omega_rp
     segment below the chord plus the semi-elliptic layer, solved for r0 (Brent).
     """
     if scenario not in ("a", "b"):
-        raise InputError(f"render_independent_drum: scenario = {scenario!r} must be 'a' or 'b'")
+        raise RenderError(f"render_independent_drum: scenario = {scenario!r} must be 'a' or 'b'")
     L = diameter_mm / 2
     Lc = L - bead_diameter_mm / 2
     om = abs(omega_rpm) * 2 * math.pi / 60
@@ -934,7 +963,7 @@ def drum_chord_geometry(*, diameter_mm: float, bead_diameter_mm: float, omega_rp
     if r0_mm is None:
         r0_mm = brentq(fill_excess, 0.0, 0.6 * Lc, xtol=1e-9)
     if not 0 <= r0_mm < 0.9 * Lc:
-        raise InputError(f"render_independent_drum: r0_mm = {r0_mm} must lie in [0, {0.9 * Lc:.1f})")
+        raise RenderError(f"render_independent_drum: r0_mm = {r0_mm} must lie in [0, {0.9 * Lc:.1f})")
     return DrumChord(L, Lc, float(r0_mm), theta_deg, om, p_eff)
 
 
@@ -1164,14 +1193,14 @@ def drum_arc_geometry(*, diameter_mm: float, bead_diameter_mm: float, omega_rpm:
 
     Half filling: ``pi L^2 - lens(L, Ra, c) + A_layer = pi L^2 / 2`` (the disc below the arc plus
     the layer, as for the chord), solved for r0 (Brent). The slope must stay in (5, 85) deg along
-    the whole interface (scenario b needs sin theta > 0), else InputError.
+    the whole interface (scenario b needs sin theta > 0), else RenderError.
     """
     if scenario not in ("a", "b"):
-        raise InputError(f"render_independent_drum: scenario = {scenario!r} must be 'a' or 'b'")
+        raise RenderError(f"render_independent_drum: scenario = {scenario!r} must be 'a' or 'b'")
     L = diameter_mm / 2
     Lc = L - bead_diameter_mm / 2
     if not arc_radius_mm >= L:
-        raise InputError(f"render_independent_drum: arc_radius_mm = {arc_radius_mm} must be >= the drum radius {L}")
+        raise RenderError(f"render_independent_drum: arc_radius_mm = {arc_radius_mm} must be >= the drum radius {L}")
     om = abs(omega_rpm) * 2 * math.pi / 60
 
     def make(r0: float) -> DrumArc:
@@ -1188,14 +1217,14 @@ def drum_arc_geometry(*, diameter_mm: float, bead_diameter_mm: float, omega_rpm:
     if r0_mm is None:
         lo, hi = -0.8 * Lc, 0.8 * Lc
         if not (slopes_ok(lo) and slopes_ok(hi) and fill_excess(lo) > 0 > fill_excess(hi)):
-            raise InputError(f"render_independent_drum: arc_radius_mm = {arc_radius_mm} with theta_deg = "
+            raise RenderError(f"render_independent_drum: arc_radius_mm = {arc_radius_mm} with theta_deg = "
                              f"{theta_deg} cannot fill half the drum with slopes in (5, 85) deg")
         r0_mm = brentq(fill_excess, lo, hi, xtol=1e-9)
     if not -0.9 * Lc < r0_mm < 0.9 * Lc:
-        raise InputError(f"render_independent_drum: r0_mm = {r0_mm} must lie in (-{0.9 * Lc:.1f}, {0.9 * Lc:.1f})")
+        raise RenderError(f"render_independent_drum: r0_mm = {r0_mm} must lie in (-{0.9 * Lc:.1f}, {0.9 * Lc:.1f})")
     if not slopes_ok(r0_mm):
         half = math.degrees(make(r0_mm).phi_max)
-        raise InputError(f"render_independent_drum: arc_radius_mm = {arc_radius_mm} gives slopes "
+        raise RenderError(f"render_independent_drum: arc_radius_mm = {arc_radius_mm} gives slopes "
                          f"{theta_deg - half:.1f} to {theta_deg + half:.1f} deg, outside (5, 85)")
     return make(r0_mm)
 
@@ -1493,7 +1522,7 @@ def _drum_view(geom: DrumChord | DrumArc, half: str, sign: int, px: float, width
     z = np.concatenate([prof["H_mm"], prof["S_top_mm"]])
     z = z[np.isfinite(z)]
     if z.size == 0:
-        raise InputError("render_independent_drum: no layer in the chosen half")
+        raise RenderError("render_independent_drum: no layer in the chosen half")
     h = (height_px - 1) * px
     mid = 0.5 * (z.min() + z.max())
     Z0 = min(max(mid + h / 2, -L - 1.0 + h), L + 1.0)
@@ -1542,6 +1571,14 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
     grid of X across the view (NaN where undefined; S is the top of the centres' region, the
     surface of the continuum with q = p_eff R^2; S_top adds d/2 along the normal); root attrs of
     the parameters, r0_mm, l_mm, R_max_mm, p_eff_per_s, centre_px. Returns ``out_dir``.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     out = render_independent_drum(Path(tmp), n_frames=2, width_px=240, height_px=200)
+    ...     sorted(p.name for p in Path(tmp).iterdir())
+    ['frames', 'scene.toml', 'truth.h5']
     """
     for name, ok in (("n_frames", n_frames >= 2), ("omega_rpm", omega_rpm != 0 and abs(omega_rpm) <= 30),
                      ("p_per_s", p_per_s > 0), ("half", half in ("left", "right")),
@@ -1551,10 +1588,10 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
                      ("height_px", height_px >= 16), ("phi", 0 < phi <= 0.56), ("noise", noise >= 0),
                      ("shutter_s", 0 <= shutter_s < 1 / fps)):
         if not ok:
-            raise InputError(f"render_independent_drum: {name} = {locals()[name]!r} is out of range")
+            raise RenderError(f"render_independent_drum: {name} = {locals()[name]!r} is out of range")
     out_dir = Path(out_dir)
     if interface not in ("chord", "arc"):
-        raise InputError(f"render_independent_drum: interface = {interface!r} must be 'chord' or 'arc'")
+        raise RenderError(f"render_independent_drum: interface = {interface!r} must be 'chord' or 'arc'")
     if interface == "arc":
         geom = drum_arc_geometry(diameter_mm=diameter_mm, bead_diameter_mm=bead_diameter_mm,
                                  omega_rpm=omega_rpm, p_per_s=p_per_s, scenario=scenario,
@@ -1607,7 +1644,7 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
     centre = view.centre_px
     units = dict(X_mm="mm", H_mm="mm", S_mm="mm", S_top_mm="mm", R_mm="mm", theta_deg="deg", s_mm="mm",
                  x_mm="mm", q_mm2_per_s="mm^2/s", p_eff_per_s="1/s")
-    with atomic_h5(out_dir / "truth.h5", force=True) as f:
+    with _truth_file(out_dir / "truth.h5") as f:
         for name, data in prof.items():
             write(f, f"truth/{name}", data, units[name])
         f.attrs.update(_interface_attrs(geom, sign, px, view))
@@ -1657,11 +1694,18 @@ def _drum_background(view: DrumView, L: float, ss: int) -> np.ndarray:
 # ------------------------------------------------------------------------------------- scoring
 
 
-def score_slice_run(run_h5: Path, truth_h5: Path, *, match_px: float = 1.5, border_px: float = 4.0) -> dict:
+def score_slice_run(run, truth_h5: Path, *, match_px: float = 1.5, border_px: float = 4.0) -> dict:
     """Compare a ``drumflow run`` output on an independent slice movie with its truth.
 
-    Reads the run's ``/features/`` (frame, x_px, y_px), ``/slice`` attrs and ``/slice/profile/``
-    (the contracts of issue 2) and the truth written by :func:`render_independent_slice`.
+    Parameters
+    ----------
+    run : Results
+        The run's output as ``pipeline.load_results`` reads it: its ``features`` (frame, x_px,
+        y_px), ``slice.attrs`` (the fitted parameters) and ``slice.profile`` (z_mm, z_mean_mm,
+        vx_mm_per_s) are used.  The caller loads it, so that this renderer reads no output
+        layout of the pipeline's.
+    truth_h5 : Path
+        The truth written by :func:`render_independent_slice`.
 
     Returns a dict: ``found`` (fraction of visible beads at least ``border_px`` inside the frame
     with a feature within ``match_px``), ``found_clean`` (the same for unclipped highlights),
@@ -1671,10 +1715,11 @@ def score_slice_run(run_h5: Path, truth_h5: Path, *, match_px: float = 1.5, bord
     ``*_error`` against the truth (theta against both ``theta_deg`` and ``theta_realised_deg``),
     and ``vx_rms_layer_mm_per_s`` (profile against the law over the layers inside -R < z < 0).
     """
-    with h5py.File(run_h5, "r") as run, h5py.File(truth_h5, "r") as tru:
-        feats = {k: run["features"][k][:] for k in ("frame", "x_px", "y_px")}
-        fit = dict(run["slice"].attrs)
-        prof = {k: run["slice/profile"][k][:] for k in ("z_mm", "z_mean_mm", "vx_mm_per_s") if k in run["slice/profile"]}
+    feats = {k: np.asarray(run.features[k]) for k in ("frame", "x_px", "y_px")}
+    fit = dict(run.slice.attrs)
+    prof = {k: np.asarray(run.slice.profile[k]) for k in ("z_mm", "z_mean_mm", "vx_mm_per_s")
+            if k in run.slice.profile}
+    with h5py.File(truth_h5, "r") as tru:
         beads = {k: tru["beads"][k][:] for k in tru["beads"]}
         t = dict(tru.attrs)
     w, h = int(t["width_px"]), int(t["height_px"])
@@ -1724,22 +1769,24 @@ def score_slice_run(run_h5: Path, truth_h5: Path, *, match_px: float = 1.5, bord
     )
 
 
-def score_drum_run(run_h5: Path, truth_h5: Path) -> dict:
+def score_drum_run(run, truth_h5: Path) -> dict:
     """Compare a ``drumflow run`` output on an independent half-drum movie with its truth.
 
-    Uses the run's ``/interfaces/`` (X_mm, H_mm, S_mm), ``/interfaces/curvilinear/`` (X_mm, R_mm)
-    and ``/closures`` attrs (issue 3). H and S are scored over the central 80 % (in X) of the part
-    of the layer where both the run and the truth define them; R likewise at the run's points.
-    Returns RMS errors (mm), mean offsets (run - truth), ``p_a_rel_error`` and ``p_b_rel_error``
-    against the p each closure should find (chord: p_eff and p_eff / sqrt(sin theta), both exact;
-    arc: only the rendered scenario's, p, the other NaN), ``p_rel_error`` (the rendered
-    scenario's), the run's ``best``, ``best_expected`` ("undecided" for a chord, whose constant
-    slope cannot tell a from b; the scenario for an arc) and ``best_ok``.
+    ``run`` is the output as ``pipeline.load_results`` reads it: its ``interfaces`` (X_mm, H_mm,
+    S_mm), ``curvilinear`` (X_mm, R_mm) and ``closures.attrs`` are used; ``truth_h5`` is the truth
+    written by :func:`render_independent_drum`.  H and S are scored over the central 80 % (in X) of
+    the part of the layer where both the run and the truth define them; R likewise at the run's
+    points.  Returns RMS errors (mm), mean offsets (run - truth), ``p_a_rel_error`` and
+    ``p_b_rel_error`` against the p each closure should find (chord: p_eff and
+    p_eff / sqrt(sin theta), both exact; arc: only the rendered scenario's, p, the other NaN),
+    ``p_rel_error`` (the rendered scenario's), the run's ``best``, ``best_expected`` ("undecided"
+    for a chord, whose constant slope cannot tell a from b; the scenario for an arc) and
+    ``best_ok``.
     """
-    with h5py.File(run_h5, "r") as run, h5py.File(truth_h5, "r") as tru:
-        ri = {k: run["interfaces"][k][:] for k in ("X_mm", "H_mm", "S_mm")}
-        rc = {k: run["interfaces/curvilinear"][k][:] for k in ("X_mm", "R_mm")}
-        clo = dict(run["closures"].attrs) if "closures" in run else {}
+    ri = {k: np.asarray(run.interfaces[k]) for k in ("X_mm", "H_mm", "S_mm")}
+    rc = {k: np.asarray(run.curvilinear[k]) for k in ("X_mm", "R_mm")}
+    clo = dict(run.closures.attrs) if run.closures is not None else {}
+    with h5py.File(truth_h5, "r") as tru:
         tr = {k: tru["truth"][k][:] for k in tru["truth"]}
         t = dict(tru.attrs)
 
@@ -1790,28 +1837,19 @@ def main(argv: list[str] | None = None) -> int:
     """Render or score independent movies.
 
     ``python -m synthetic.independent {slice,drum} OUT_DIR [--seed N] [--frames N] [--force] [--set K=V]``
-    renders; ``python -m synthetic.independent score RUN.h5 TRUTH.h5`` prints the comparison of a
-    drumflow run with the truth (slice or drum, from the truth's generator attr).
+    renders.  To score a run against the truth, load it with ``pipeline.load_results`` and pass it
+    to :func:`score_slice_run` or :func:`score_drum_run`.
     """
     ap = argparse.ArgumentParser(prog="python -m synthetic.independent", description=main.__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("kind", choices=["slice", "drum", "score"])
-    ap.add_argument("paths", type=Path, nargs="+", help="OUT_DIR, or RUN.h5 TRUTH.h5 for score")
+    ap.add_argument("kind", choices=["slice", "drum"])
+    ap.add_argument("paths", type=Path, nargs=1, help="OUT_DIR")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--force", action="store_true")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="another keyword argument, e.g. --set theta_deg=40 --set half=right")
     args = ap.parse_args(argv)
-    if args.kind == "score":
-        if len(args.paths) != 2:
-            ap.error("score needs RUN.h5 TRUTH.h5")
-        with h5py.File(args.paths[1], "r") as f:
-            drum = "drum" in str(f.attrs.get("generator", ""))
-        result = (score_drum_run if drum else score_slice_run)(*args.paths)
-        for key, value in result.items():
-            print(f"{key:28s} {value:.4g}" if isinstance(value, float) else f"{key:28s} {value}")
-        return 0
     kw: dict = {"seed": args.seed, "force": args.force}
     if args.frames is not None:
         kw["n_frames"] = args.frames
@@ -1824,7 +1862,7 @@ def main(argv: list[str] | None = None) -> int:
     render = render_independent_slice if args.kind == "slice" else render_independent_drum
     try:
         out = render(args.paths[0], **kw)
-    except (InputError, TypeError) as exc:
+    except (RenderError, TypeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(out)

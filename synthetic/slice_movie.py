@@ -20,7 +20,8 @@ fluctuations reflected there, as under a lid), so the density of bead centres st
 definition (z = 0 lies d/2 above the height where that density falls to half its mean in the
 layer) reads z = 0 here, as it does on the independent renderer's disordered packing.
 
-:func:`render` writes ``frames/frame_NNNNN.png``, ``scene.toml`` and ``truth.h5``.
+:class:`SliceMovie` yields each frame with its ground truth; :func:`render` writes a movie folder
+(``frames/frame_NNNNN.png``, ``scene.toml`` and ``truth.h5``, laid out as :mod:`synthetic.movie` says).
 """
 from __future__ import annotations
 
@@ -32,45 +33,55 @@ import cv2
 import h5py
 import numpy as np
 
-from pipeline.config.schema import dump_toml, opt, section
-from pipeline.store.writer import ColumnWriter, write
-from pipeline.config.scene import scene_from_doc
+from closures.params import check_params, param
 
+from synthetic.movie import RenderError
+from synthetic.movie import MovieScene, from_table, write_dataset, write_scene_toml
 from synthetic.spots import camera, draw_spots, illumination_field
 
 
 @dataclass(frozen=True, kw_only=True)
 class SliceRender:
-    """The ``[render]`` table of a slice scene: the model and the camera."""
+    """The ``[render]`` table of a slice scene: the model and the camera.
 
-    seed: int = opt(0, doc="random seed", min=0)
-    n_frames: int = opt(300, doc="frames to render", min=2)
-    width_px: int = opt(480, doc="frame width (px)", min=32)
-    height_px: int = opt(234, doc="frame height (px)", min=32)
-    theta_deg: float = opt(35.0, doc="slope of the layer (deg)", min=0, max=80)
-    flow_direction: int = opt(1, doc="+1 flow towards increasing column, -1 the other way", choices=(1, -1))
-    gamma_dot_per_s: float = opt(34.0, doc="shear rate in the layer (1/s)", gt=0)
-    R_mm: float = opt(12.0, doc="layer thickness (mm)", gt=0)
-    lambda_creep_mm: float = opt(7.6, doc="creep decay length (mm)", gt=0)
-    v_creep_mm_per_s: float = opt(3.0, doc="creep velocity at the interface (mm/s)", min=0)
-    surface_row_px: float = opt(80.0, doc="image row where the free surface crosses the centre column")
-    layer_row_spacing_d: float = opt(1.1, doc="row spacing in the layer (bead diameters)", min=0.87)
-    layer_gap_d: float = opt(0.25, doc="mean extra gap between front beads of a layer row (d)", min=0)
-    bed_gap_d: float = opt(0.04, doc="mean extra gap between front beads of a bed row (d)", min=0)
-    back_visible: float = opt(0.2, doc="fraction of back beads seen through the glass", min=0, max=1)
-    fluct_mm_per_s: float = opt(20.0, doc="RMS velocity fluctuation at the surface (mm/s)", min=0)
-    fluct_frames: float = opt(3.0, doc="correlation time of the fluctuations (frames)", gt=0)
-    hop_per_s: float = opt(4.0, doc="rate at which a layer bead hops out of view (1/s)", min=0)
-    hidden_frames: float = opt(15.0, doc="mean time a hopped bead stays hidden (frames)", gt=0)
-    peak_grey: float = opt(150.0, doc="peak grey level of a front highlight", gt=0)
-    back_brightness: float = opt(0.6, doc="brightness of back highlights relative to front ones", gt=0, max=1)
-    brightness_spread: float = opt(0.12, doc="relative RMS spread of bead brightness", min=0, max=0.5)
-    sigma_px: float = opt(1.35, doc="Gaussian width of a front highlight (px)", gt=0.3, max=3)
-    background_grey: float = opt(18.0, doc="dark background level", min=0)
-    illumination: float = opt(0.35, doc="strength of the uneven illumination (relative)", min=0, max=0.8)
-    noise_grey: float = opt(2.0, doc="camera read noise RMS (grey levels)", min=0)
-    shutter_s: float = opt(1e-4, doc="exposure time (s)", min=0)
-    bit_depth: int = opt(8, doc="8 or 16 bit PNG", choices=(8, 16))
+    Examples
+    --------
+    >>> p = SliceRender(R_mm=10.0)
+    >>> p.R_mm, p.gamma_dot_per_s
+    (10.0, 34.0)
+    """
+
+    seed: int = param(0, doc="random seed", min=0)
+    n_frames: int = param(300, doc="frames to render (a run needs at least two; one frame serves tests of a single frame)", min=1)
+    width_px: int = param(480, doc="frame width (px)", min=32)
+    height_px: int = param(234, doc="frame height (px)", min=32)
+    theta_deg: float = param(35.0, doc="slope of the layer (deg)", min=0, max=80)
+    flow_direction: int = param(1, doc="+1 flow towards increasing column, -1 the other way", choices=(1, -1))
+    gamma_dot_per_s: float = param(34.0, doc="shear rate in the layer (1/s)", gt=0)
+    R_mm: float = param(12.0, doc="layer thickness (mm)", gt=0)
+    lambda_creep_mm: float = param(7.6, doc="creep decay length (mm)", gt=0)
+    v_creep_mm_per_s: float = param(3.0, doc="creep velocity at the interface (mm/s)", min=0)
+    surface_row_px: float = param(80.0, doc="image row where the free surface crosses the centre column")
+    layer_row_spacing_d: float = param(1.1, doc="row spacing in the layer (bead diameters)", min=0.87)
+    layer_gap_d: float = param(0.25, doc="mean extra gap between front beads of a layer row (d)", min=0)
+    bed_gap_d: float = param(0.04, doc="mean extra gap between front beads of a bed row (d)", min=0)
+    back_visible: float = param(0.2, doc="fraction of back beads seen through the glass", min=0, max=1)
+    fluct_mm_per_s: float = param(20.0, doc="RMS velocity fluctuation at the surface (mm/s)", min=0)
+    fluct_frames: float = param(3.0, doc="correlation time of the fluctuations (frames)", gt=0)
+    hop_per_s: float = param(4.0, doc="rate at which a layer bead hops out of view (1/s)", min=0)
+    hidden_frames: float = param(15.0, doc="mean time a hopped bead stays hidden (frames)", gt=0)
+    peak_grey: float = param(150.0, doc="peak grey level of a front highlight", gt=0)
+    back_brightness: float = param(0.6, doc="brightness of back highlights relative to front ones", gt=0, max=1)
+    brightness_spread: float = param(0.12, doc="relative RMS spread of bead brightness", min=0, max=0.5)
+    sigma_px: float = param(1.35, doc="Gaussian width of a front highlight (px)", gt=0.3, max=3)
+    background_grey: float = param(18.0, doc="dark background level", min=0)
+    illumination: float = param(0.35, doc="strength of the uneven illumination (relative)", min=0, max=0.8)
+    noise_grey: float = param(2.0, doc="camera read noise RMS (grey levels)", min=0)
+    shutter_s: float = param(1e-4, doc="exposure time (s)", min=0)
+    bit_depth: int = param(8, doc="8 or 16 bit PNG", choices=(8, 16))
+
+    def __post_init__(self):
+        check_params(self, "render", RenderError)
 
 
 def model_velocity(z_mm: np.ndarray, p: SliceRender) -> np.ndarray:
@@ -175,6 +186,14 @@ class SliceMovie:
 
     Iterate to get ``(image, truth)`` per frame; ``truth`` is a dict of (n,) arrays ``id``,
     ``x_px``, ``y_px``, ``visible``, ``front``, ``z_mm`` for every bead of the packing.
+
+    Examples
+    --------
+    >>> movie = SliceMovie(SliceRender(n_frames=2, width_px=64, height_px=48, surface_row_px=10.0),
+    ...                    fps=1000.0, pixel_size_mm=0.227, diameter_mm=3.0)
+    >>> frames = list(movie)
+    >>> frames[0][0].shape, sorted(frames[0][1])
+    ((48, 64), ['front', 'id', 'visible', 'x_px', 'y_px', 'z_mm'])
     """
 
     def __init__(self, p: SliceRender, *, fps: float, pixel_size_mm: float, diameter_mm: float,
@@ -279,7 +298,8 @@ def in_frame(x_px: np.ndarray, y_px: np.ndarray, shape: tuple[int, int], margin:
 
 
 def render_params(doc: dict) -> SliceRender:
-    return section(SliceRender, doc.get("render"), "render")
+    """The ``[render]`` table of a slice scene's TOML data, validated."""
+    return from_table(SliceRender, doc.get("render"), "render")
 
 
 def render(doc: dict, out_dir: Path, progress: bool = False) -> Path:
@@ -289,35 +309,54 @@ def render(doc: dict, out_dir: Path, progress: bool = False) -> Path:
     and ``out_dir/truth.h5`` (``/beads`` columns frame, id, x_px, y_px, visible, front, z_mm; the
     model profile ``/profile/z_mm``, ``vx_mm_per_s``; attrs: every render parameter).  Returns the
     path of ``scene.toml``.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> doc = {"scene": {"kind": "slice", "fps": 1000.0, "pixel_size_mm": 0.227}, "beads": {"diameter_mm": 3.0},
+    ...        "render": {"n_frames": 2, "width_px": 64, "height_px": 48, "surface_row_px": 10.0}}
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     render(doc, Path(tmp)).name
+    'scene.toml'
     """
     from tqdm import tqdm
 
-    scene = scene_from_doc(doc)
+    scene = MovieScene.from_doc(doc)
+    if scene.kind != "slice":
+        raise RenderError("render: scene.kind must be \"slice\" for the slice renderer")
     p = render_params(doc)
     out_dir = Path(out_dir)
     frames = out_dir / "frames"
     frames.mkdir(parents=True, exist_ok=True)
-    movie = SliceMovie(p, fps=scene.scene.fps, pixel_size_mm=scene.scene.pixel_size_mm,
-                       diameter_mm=scene.beads.diameter_mm, omega_rpm=scene.drum.omega_rpm,
-                       centre_px=scene.drum.centre_px)
+    movie = SliceMovie(p, fps=scene.fps, pixel_size_mm=scene.pixel_size_mm, diameter_mm=scene.diameter_mm,
+                       omega_rpm=scene.omega_rpm, centre_px=scene.centre_px)
+    columns = {"frame": ("i4", "1"), "id": ("i8", "1"), "x_px": ("f8", "px"), "y_px": ("f8", "px"),
+               "visible": ("u1", "1"), "front": ("u1", "1"), "z_mm": ("f4", "mm")}
     with h5py.File(out_dir / "truth.h5", "w") as f:
         g = f.create_group("beads")
-        cols = ColumnWriter(g, {"frame": ("i4", "1"), "id": ("i8", "1"), "x_px": ("f8", "px"), "y_px": ("f8", "px"),
-                                "visible": ("u1", "1"), "front": ("u1", "1"), "z_mm": ("f4", "mm")})
+        chunk = max(1024, min(65536, movie.n * 8))
+        for name, (dtype, units) in columns.items():  # appended frame by frame: memory stays flat
+            ds = g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(chunk,),
+                                  compression="gzip", compression_opts=1, shuffle=True)
+            ds.attrs["units"] = units
+        rows = 0
         for k, (image, truth) in enumerate(tqdm(movie, total=p.n_frames, disable=not progress, desc="render")):
             cv2.imwrite(str(frames / f"frame_{k:05d}.png"), image)
-            cols.append(frame=np.full(movie.n, k, np.int32), **truth)
-        cols.flush()
+            truth = dict(truth, frame=np.full(movie.n, k, np.int32))
+            for name in columns:
+                ds = g[name]
+                ds.resize((rows + movie.n,))
+                ds[rows:] = truth[name]
+            rows += movie.n
         for key, value in asdict(p).items():
             f.attrs[key] = value
-        f.attrs["diameter_mm"] = scene.beads.diameter_mm
-        f.attrs["pixel_size_mm"] = scene.scene.pixel_size_mm
-        f.attrs["fps"] = scene.scene.fps
+        f.attrs["diameter_mm"] = scene.diameter_mm
+        f.attrs["pixel_size_mm"] = scene.pixel_size_mm
+        f.attrs["fps"] = scene.fps
         z = np.linspace(-60, 0, 601)
         pg = f.create_group("profile")
-        write(pg, "z_mm", z, "mm")
-        write(pg, "vx_mm_per_s", model_velocity(z, p), "mm/s")
+        write_dataset(pg, "z_mm", z, "mm")
+        write_dataset(pg, "vx_mm_per_s", model_velocity(z, p), "mm/s")
     out_doc = dict(doc)
     out_doc["scene"] = dict(doc["scene"], frames="frames")
-    (out_dir / "scene.toml").write_text(dump_toml(out_doc))
-    return out_dir / "scene.toml"
+    return write_scene_toml(out_dir / "scene.toml", out_doc)

@@ -11,11 +11,12 @@ def register(sub, common) -> None:
                                    "in --out-dir (DIR/<config stem>.h5, or DIR/<campaign stem>_<key>-<value>.h5 for a "
                                    "sweep). Scenes whose output holds the same config_hash are skipped; failures are "
                                    "reported at the end and make the exit status 1.")
-    p.add_argument("configs", nargs="+", help="scene configs and/or campaign files (TOML)")
-    p.add_argument("--out-dir", default=".", help="output folder (default: the current one)")
-    p.add_argument("--workers", type=int, default=0, help="local worker processes (default: sequential)")
+    p.add_argument("configs", nargs="+", metavar="CONFIG.toml", help="scene configs and/or campaign files")
+    p.add_argument("--out-dir", default=".", metavar="DIR",
+                   help="folder for the outputs, one per scene (default: the current one)")
+    p.add_argument("--workers", type=int, default=0, metavar="N", help="local worker processes (default: sequential)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a dask.distributed scheduler, e.g. tcp://HOST:8786")
-    p.add_argument("--force", action="store_true", help="redo scenes whose outputs exist")
+    p.add_argument("--force", action="store_true", help="replace existing outputs")
     p.set_defaults(func=main)
 
 

@@ -9,10 +9,12 @@ def register(sub, common) -> None:
     p = sub.add_parser("bench", parents=[common], help="benchmark run time against error",
                        description="Render synthetic movies, then for each stage and each setting that trades time "
                                    "for accuracy print run time against error (Pareto front marked), with trackpy "
-                                   "as the reference; write bench.csv, bench.png and bench.txt into --out.")
+                                   "as the reference; write bench.csv, bench.png and bench.txt into DIR.")
     p.add_argument("--quick", action="store_true", help="small movies (under a minute)")
-    p.add_argument("--out", default="bench_out", help="output folder (default bench_out)")
-    p.add_argument("--only", nargs="*", help="only these pipeline.cli.bench: slice, drum, solver, end-to-end, memory")
+    p.add_argument("--out", default="bench_out", metavar="DIR",
+                   help="folder for bench.csv, bench.png, bench.txt (default bench_out)")
+    p.add_argument("--only", nargs="*", metavar="STAGE",
+                   help="run only these benchmarks: slice, drum, solver, end-to-end, memory")
     p.set_defaults(func=main)
 
 

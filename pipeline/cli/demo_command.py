@@ -15,19 +15,7 @@ import argparse
 import time
 from pathlib import Path
 
-# The embedded default scene: the paper's elementary slice (gamma_dot = 34 1/s, theta = 35 deg, R = 12 mm,
-# lambda_creep = 7.6 mm), 300 frames at 1 kHz.
-DEFAULT_SLICE = {
-    "scene": {"kind": "slice", "frames": "frames", "fps": 1000.0, "pixel_size_mm": 0.227},
-    "beads": {"diameter_mm": 3.0, "porthole_factor": 1.61},
-    "drum": {"gap_mm": 7.0},
-    "render": {"seed": 1, "n_frames": 300, "theta_deg": 35.0, "gamma_dot_per_s": 34.0, "R_mm": 12.0,
-               "lambda_creep_mm": 7.6},
-}
-
-# The true closure of the campaign (the paper's values, p fitted in the drum): eq. 21 with p = 14 1/s.
-TRUE_CLOSURE = {"gamma_dot_per_s": 34.0, "p_per_s": 14.0, "mu": 0.4348, "eta_per_m": 10.0}
-CAMPAIGN_RPM = (2.0, 4.0, 6.0)
+from synthetic.demo_scenes import CAMPAIGN_RPM, DEFAULT_SLICE, TRUE_CLOSURE, campaign_docs
 
 
 def register(sub, common) -> None:
@@ -36,10 +24,10 @@ def register(sub, common) -> None:
                                    "slice analysis (DIR/slice.h5, DIR/velocity_profile.png), then a small campaign "
                                    "(slice and half-drum movies at a few Omega) through batch, fit, solve and "
                                    "report; prints recovered beside true values and where the results are.")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--frames", type=int, default=300, help="frames of the default slice movie (default 300)")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the movies, results, figures and report")
+    p.add_argument("--frames", type=int, default=300, metavar="N", help="frames of the default slice movie (default 300)")
     p.add_argument("--slice-only", action="store_true", help="only step 1, the elementary slice")
-    p.add_argument("--workers", type=int, default=2, help="batch worker processes (default 2)")
+    p.add_argument("--workers", type=int, default=2, metavar="N", help="batch worker processes (default 2)")
     p.add_argument("--force", action="store_true", help="replace existing outputs")
     p.set_defaults(func=main)
 
@@ -83,33 +71,6 @@ def demo_slice(out: Path, frames: int, force: bool, progress: bool) -> Path:
     return h5
 
 
-def campaign_docs(omega_rpm: float) -> tuple[dict, dict]:
-    """The slice and drum scene documents of one Omega (the slice at the steady drum's centre)."""
-    from closures.models import make_model
-    from closures.steady_drum import solve_steady_drum
-
-    model = make_model("bonamy", dict(TRUE_CLOSURE))
-    centre = solve_steady_drum(model, omega_rpm)
-    slice_doc = {
-        "scene": {"kind": "slice", "frames": "frames", "fps": 1000.0, "pixel_size_mm": 0.227},
-        "beads": {"diameter_mm": 3.0}, "drum": {"gap_mm": 7.0},
-        "output": {"features": False, "tracks": False},
-        "render": {"seed": int(10 + omega_rpm), "n_frames": 150, "theta_deg": round(float(centre.theta_centre_deg), 3),
-                   "R_mm": round(float(centre.R_centre_mm), 3), "gamma_dot_per_s": TRUE_CLOSURE["gamma_dot_per_s"],
-                   "lambda_creep_mm": 7.6, "surface_row_px": 30.0, "height_px": 320, "flow_direction": -1},
-    }
-    drum_doc = {
-        "scene": {"kind": "drum", "frames": "frames", "fps": 250.0, "pixel_size_mm": 0.468},
-        "beads": {"diameter_mm": 3.0}, "drum": {"diameter_mm": 450.0, "gap_mm": 7.0, "omega_rpm": omega_rpm},
-        "interfaces": {"burst_frames": 25, "bursts": 10},
-        "render": {"interface": "curved", "scenario": "a", "p_per_s": TRUE_CLOSURE["p_per_s"],
-                   "mu": TRUE_CLOSURE["mu"], "eta_per_m": TRUE_CLOSURE["eta_per_m"],
-                   "gamma_dot_per_s": TRUE_CLOSURE["gamma_dot_per_s"], "half": "right", "n_frames": 256,
-                   "seed": int(20 + omega_rpm)},
-    }
-    return slice_doc, drum_doc
-
-
 def demo_campaign(out: Path, workers: int, force: bool, progress: bool) -> None:
 
     from pipeline.run.campaign import jobs_from, report, run_batch
@@ -146,7 +107,7 @@ def demo_campaign(out: Path, workers: int, force: bool, progress: bool) -> None:
         raise SystemExit(1)
     outputs = [o.out for o in outcomes]
 
-    from closures.table import closure_table, write_table
+    from pipeline.store.closure_table import closure_table, write_table
     from pipeline.store.writer import atomic_h5, write_root_attrs
     from pipeline.config.schema import config_hash
 

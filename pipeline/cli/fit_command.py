@@ -9,15 +9,16 @@ def register(sub, common) -> None:
                        description="Combine slice and drum outputs of a campaign: gamma_dot against R and theta, "
                                    "lambda_creep, p for scenarios (a) and (b), F1(theta), F2, mu and eta in both "
                                    "conventions, each with its 95 % interval. Writes TABLE.h5 and the same table "
-                                   "as TABLE.csv and TABLE.md.")
-    p.add_argument("outputs", nargs="+", help="slice and drum outputs (HDF5)")
-    p.add_argument("--out", default="closures.h5", help="the table (HDF5; default closures.h5)")
-    p.add_argument("--force", action="store_true", help="replace an existing table")
+                                   "as .csv and .md files beside it.")
+    p.add_argument("outputs", nargs="+", metavar="OUT.h5", help="slice and drum outputs (HDF5)")
+    p.add_argument("--out", default="closures.h5", metavar="OUT.h5", help="the closure table (default closures.h5)")
+    p.add_argument("--force", action="store_true", help="replace existing outputs")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
-    from closures.table import closure_table, scalar_rows, to_markdown, write_table
+    from closures.table import scalar_rows, to_markdown
+    from pipeline.store.closure_table import closure_table, write_table
     from pipeline.store.writer import atomic_h5, atomic_path, check_target, write_root_attrs
     from pipeline.config.schema import config_hash
 

@@ -4,7 +4,7 @@ Prints the k(rho) table and k fitted (rho_real = k rho_view) over the paper's pa
 0.5-0.57 by default; with ``--out`` it writes ``/porthole/`` (datasets ``rho_real``, ``rho_view``,
 ``k``, ``k_ci95``, units "1"; attrs ``k``, ``k_ci95``, ``d_mm``, ``gap_mm``, ``method``,
 ``rho_dense``, ``rho_fit_min``, ``rho_fit_max``).  The file can be read back with
-:func:`closures.porthole.read_curve`.
+:func:`pipeline.store.porthole_curve.read_curve`.
 """
 from __future__ import annotations
 
@@ -26,14 +26,14 @@ def register(sub, common) -> None:
                     "with k fitted over the paper's packing fractions.")
     p.add_argument("--bead-diameter", type=float, required=True, metavar="MM", help="bead diameter d (mm)")
     p.add_argument("--gap", type=float, required=True, metavar="MM", help="gap between the plates e (mm)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the packings (default 0)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the packings (default 0)")
     p.add_argument("--method", choices=("removal", "contraction"), default="removal",
                    help="how lower fractions are made: random removal (default; same d and e) or the "
                         "paper's contraction of beads and cell about fixed centres")
     p.add_argument("--fit-range", type=float, nargs=2, default=(0.5, 0.57), metavar=("LO", "HI"),
                    help="rho_real range of the linear fit (default 0.5 0.57, the paper's fractions)")
-    p.add_argument("--out", metavar="OUT.h5", help="write the curve to this HDF5 file")
-    p.add_argument("--force", action="store_true", help="replace an existing --out file")
+    p.add_argument("--out", metavar="OUT.h5", help="output file for the curve (default: print only)")
+    p.add_argument("--force", action="store_true", help="replace existing outputs")
     p.set_defaults(func=main)
 
 
@@ -47,6 +47,7 @@ def fit_range_used(curve, lo: float, hi: float) -> tuple[float, float]:
 
 def main(args: argparse.Namespace) -> int:
     from closures import porthole
+    from pipeline.store.porthole_curve import write_curve
 
     d, e = args.bead_diameter, args.gap
     lo, hi = args.fit_range
@@ -77,6 +78,6 @@ def main(args: argparse.Namespace) -> int:
             write_root_attrs(f, config_text=dump_toml(params), config_hash=config_hash(params),
                              source="simulation", products=["porthole"])
             g = f.create_group("porthole")
-            porthole.write_curve(g, curve, (lo_used, hi_used))
+            write_curve(g, curve, (lo_used, hi_used))
         log.info("wrote %s", args.out)
     return 0

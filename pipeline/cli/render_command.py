@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import shutil
 from pathlib import Path
 
 from pipeline.errors import InputError
@@ -12,37 +11,27 @@ def register(sub, common) -> None:
     p = sub.add_parser("render", parents=[common], help="render a synthetic movie from the model",
                        description="Render SCENE.toml's [render] model into DIR: frames/, scene.toml (ready for "
                                    "drumflow run) and truth.h5 (the ground truth).")
-    p.add_argument("config", help="scene config with a [render] table")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--force", action="store_true", help="replace an existing output directory")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    p.add_argument("config", metavar="SCENE.toml", help="scene config with a [render] table")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for frames/, scene.toml and truth.h5")
+    p.add_argument("--force", action="store_true", help="replace existing outputs")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key with a TOML value, e.g. drum.omega_rpm=3 (repeatable)")
     p.set_defaults(func=main)
 
 
 def render_doc(doc: dict, out: Path, force: bool = False, progress: bool = False) -> Path:
-    """Render a scene document into ``out`` (atomically: a temporary folder renamed when complete)."""
+    """Validate a scene document as drumflow reads it, then render it into ``out``
+    (:func:`synthetic.render_movie`: atomically, a temporary folder renamed when complete)."""
     from pipeline.config.scene import scene_from_doc
+    from pipeline.config.schema import section
+    from synthetic import DrumRender, RenderError, SliceRender, render_movie
 
     scene = scene_from_doc(doc)
-    out = Path(out)
-    if out.exists() and not force:
-        raise InputError(f"{out}: output exists (use --force to replace it)")
-    tmp = out.with_name(f".{out.name}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
+    section(SliceRender if scene.scene.kind == "slice" else DrumRender, doc.get("render"), "render")
     try:
-        if scene.scene.kind == "slice":
-            from synthetic.slice_movie import render
-        else:
-            from synthetic.drum_movie import render
-        render(doc, tmp, **({"progress": progress} if scene.scene.kind == "slice" else {}))
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
-    return out / "scene.toml"
+        return render_movie(doc, Path(out), force=force, progress=progress)
+    except RenderError as exc:
+        raise InputError(str(exc)) from None
 
 
 def main(args: argparse.Namespace) -> int:

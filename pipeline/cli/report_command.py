@@ -19,8 +19,8 @@ def register(sub, common) -> None:
                     "paper's spirit (figs. 4, 5, 8, 9, 10, 11, solver against measurements), plus "
                     "DIR/report.html with every figure embedded and the fitted parameters in tables.")
     p.add_argument("outputs", nargs="+", metavar="OUT.h5", help="drumflow outputs (HDF5)")
-    p.add_argument("--out", required=True, metavar="DIR", help="directory for the figures and report.html")
-    p.add_argument("--force", action="store_true", help="write into a DIR that already holds files")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the figures and report.html")
+    p.add_argument("--force", action="store_true", help="replace existing outputs")
     p.set_defaults(func=main)
 
 

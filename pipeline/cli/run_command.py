@@ -14,18 +14,19 @@ def register(sub, common) -> None:
     p = sub.add_parser("run", parents=[common], help="analyse one scene",
                        description="Analyse one scene: SCENE.toml, or a bare directory of frames with --fps, "
                                    "--pixel-size and --bead-diameter. Writes one HDF5 file.")
-    p.add_argument("target", help="scene config (TOML), a directory of frames, or a movie file "
+    p.add_argument("target", metavar="SCENE.toml|FRAMES", help="scene config (TOML), a directory of frames, or a movie file "
                                    "(.tif multipage, .cine, .mraw/.cih, .avi)")
-    p.add_argument("--out", help="output HDF5 (default: beside the config, named after it; FRAMES_DIR.h5)")
-    p.add_argument("--force", action="store_true", help="replace an existing output")
+    p.add_argument("--out", metavar="OUT.h5",
+                   help="output file (default: beside the config, named after it; FRAMES.h5 for bare frames)")
+    p.add_argument("--force", action="store_true", help="replace existing outputs")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key with a TOML value, e.g. beads.diameter_mm=3.0")
-    p.add_argument("--fps", type=float, help="frame rate (Hz), for a bare directory of frames")
-    p.add_argument("--pixel-size", type=float, help="pixel size (mm), for a bare directory of frames")
-    p.add_argument("--bead-diameter", type=float, help="bead diameter (mm), for a bare directory of frames")
+                   help="override a config key with a TOML value, e.g. drum.omega_rpm=3 (repeatable)")
+    p.add_argument("--fps", type=float, metavar="HZ", help="frame rate (Hz), for a bare directory of frames")
+    p.add_argument("--pixel-size", type=float, metavar="MM", help="pixel size (mm), for a bare directory of frames")
+    p.add_argument("--bead-diameter", type=float, metavar="MM", help="bead diameter (mm), for a bare directory of frames")
     p.add_argument("--invert", action="store_true", help="dark particles on a bright background")
     p.add_argument("--update", action="store_true",
-                   help="recompute only the stages whose inputs or settings changed since OUT was written")
+                   help="recompute only the stages whose inputs or settings changed since OUT.h5 was written")
     p.add_argument("--plan", action="store_true", help="print the stages that would run and why, and stop")
     p.set_defaults(func=main)
 

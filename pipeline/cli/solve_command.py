@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.store.writer import atomic_h5, check_target, write, write_root_attrs
+from pipeline.store.solve_output import write_closure_attrs, write_comparison, write_drum, write_solution
+from pipeline.store.writer import atomic_h5, check_target, write_root_attrs
 
 log = logging.getLogger("drumflow")
 
@@ -33,10 +34,10 @@ def register(sub, common) -> None:
                     "for the closure model of the config's [closure] table; write one HDF5 file.")
     p.add_argument("config", metavar="CONFIG.toml",
                    help="the solve config ([solver], [bed], [initial], [closure], [drum])")
-    p.add_argument("--out", metavar="OUT.h5", help="output file (default: CONFIG.h5 beside the config)")
-    p.add_argument("--force", action="store_true", help="replace an existing output")
+    p.add_argument("--out", metavar="OUT.h5", help="output file (default: beside the config, named after it)")
+    p.add_argument("--force", action="store_true", help="replace existing outputs")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set solver.cells=800 (repeatable)")
+                   help="override a config key with a TOML value, e.g. drum.omega_rpm=3 (repeatable)")
     p.set_defaults(func=main)
 
 
@@ -58,9 +59,7 @@ def main(args) -> int:
     with atomic_h5(out, args.force) as f:
         write_root_attrs(f, config_text=cfg.text, config_hash=cfg.hash, source=str(args.config),
                          products=["drum" if drum else "solution", "closure"])
-        g = f.create_group("closure")
-        for key, value in closure_attrs(cfg.closure).items():
-            g.attrs[key] = value
+        write_closure_attrs(f.create_group("closure"), closure_attrs(cfg.closure))
         if drum:
             write_drum(f.create_group("drum"), result, seconds)
             table = (cfg.doc.get("closure") or {}).get("from")
@@ -84,17 +83,13 @@ def compare_with_measurements(cfg, table_path: Path):
     R_centre_measured_mm, R_centre_predicted_mm, R_rms_mm (predicted against measured R(x) where
     both exist, matched by the curvilinear coordinate x from P).
     """
-    import h5py
     import pandas as pd
 
-    from closures.steady_drum import CataractingError, solve_steady_drum
+    from closures.exceptions import CataractingError
+    from closures.steady_drum import solve_steady_drum
+    from pipeline.store.closure_table import read_table_runs
 
-    with h5py.File(table_path, "r") as f:
-        c = f["closures"]
-        runs = pd.DataFrame({k: c["runs"][k][:] for k in c["runs"]})
-        prof = pd.DataFrame({k: c["profiles"][k][:] for k in c["profiles"]}) if len(c["profiles"]) else pd.DataFrame()
-    for col in ("kind",):
-        runs[col] = runs[col].map(lambda v: v.decode() if isinstance(v, bytes) else v)
+    runs, prof = read_table_runs(table_path)
     drum_runs = runs[runs.kind == "drum"] if "kind" in runs else runs.iloc[:0]
     rows = []
     for omega in sorted(set(drum_runs.omega_rpm)):
@@ -119,19 +114,6 @@ def compare_with_measurements(cfg, table_path: Path):
     return pd.DataFrame(rows)
 
 
-def write_comparison(g, df) -> None:
-    from closures.table import units_of
-
-    g.attrs["what"] = "steady drum predicted with the closure table against the drums it was fitted on"
-    for c in df.columns:
-        data = df[c].to_numpy()
-        if data.dtype == object:
-            import h5py
-
-            data = np.array([str(v) for v in data], dtype=h5py.string_dtype())
-        write(g, c, data, units_of(c))
-
-
 def format_comparison(df) -> list[str]:
     lines = ["Omega (rpm)  theta_c measured / predicted (deg)  R_c measured / predicted (mm)  R(x) rms (mm)",
              "(nan: the centre was not in the measured view)"]
@@ -142,49 +124,6 @@ def format_comparison(df) -> list[str]:
         lines.append(f"{r.omega_rpm:>10g}  {r.theta_centre_measured_deg:>14.2f} / {r.theta_centre_predicted_deg:<14.2f}"
                      f"  {r.R_centre_measured_mm:>12.2f} / {r.R_centre_predicted_mm:<12.2f}  {r.R_rms_mm:>10.2f}")
     return lines
-
-
-def write_solution(g, sol, cfg, seconds: float) -> None:
-    from closures.solver import Grid, Problem, local_slope_deg
-
-    s = cfg.solver
-    grid = Grid(s.length_mm, s.cells)
-    H_foot = float(sol.H_mm[0, -1]) if s.problem == "heap" else 0.0
-    problem = Problem(s.problem, cfg.bed.theta_deg, cfg.initial.q_in_mm2_per_s or 0.0, H_foot)
-    theta = np.array([local_slope_deg(H, grid, problem, sol.order) for H in sol.H_mm])
-    write(g, "x_mm", sol.x_mm, "mm", doc="cell centres along the incline")
-    write(g, "t_s", sol.t_s, "s", doc="saved times")
-    write(g, "R_mm", sol.R_mm, "mm", doc="layer thickness normal to the bed (saved times x cells)")
-    write(g, "H_mm", sol.H_mm, "mm", doc="bed height normal to the mean incline (saved times x cells)")
-    write(g, "theta_deg", theta, "deg", doc="local bed slope theta0 + atan(-dH/dx) (saved times x cells)")
-    write(g, "inflow_mm2", sol.inflow_mm2, "mm^2", doc="boundary inflow integrated up to each saved time")
-    write(g, "outflow_mm2", sol.outflow_mm2, "mm^2", doc="boundary outflow integrated up to each saved time")
-    g.attrs.update({
-        "scheme": sol.scheme, "order": int(sol.order), "steps": int(sol.steps), "dt_min_s": float(sol.dt_min_s),
-        "mass_drift_rel": float(sol.mass_drift_rel), "rejected_steps": int(sol.rejected_steps),
-        "problem": s.problem, "theta0_deg": float(cfg.bed.theta_deg),
-        "cfl": float(s.cfl), "limiter": s.limiter, "cells": int(s.cells), "length_mm": float(s.length_mm),
-        "t_end_s": float(s.t_end_s), "q_in_mm2_per_s": float(cfg.initial.q_in_mm2_per_s or 0.0),
-        "model": cfg.closure.name, "wall_time_s": float(seconds)})
-
-
-def write_drum(g, d, seconds: float) -> None:
-    for name, data, units, doc in (
-            ("X_mm", d.X_mm, "mm", "interface abscissa, gravity frame, from P to Q"),
-            ("H_mm", d.H_mm, "mm", "interface height above the axis"),
-            ("S_mm", d.S_mm, "mm", "free-surface height above each X"),
-            ("x_mm", d.x_mm, "mm", "arc length along the interface from P"),
-            ("R_mm", d.R_mm, "mm", "layer thickness normal to the interface"),
-            ("theta_deg", d.theta_deg, "deg", "interface slope atan(dH/dX)"),
-            ("q_mm2_per_s", d.q_mm2_per_s, "mm^2/s", "flow rate per unit width"),
-            ("w_mm", d.w_mm, "mm", "X cos(theta) + H sin(theta)")):
-        write(g, name, data, units, doc=doc)
-    for key in ("theta_centre_deg", "R_centre_mm", "X_centre_mm", "H_centre_mm", "x_centre_mm", "r_centre_mm",
-                "X_P_mm", "H_P_mm", "omega_rpm", "fill", "diameter_mm"):
-        g.attrs[key] = float(getattr(d, key))
-    g.attrs["coupling"] = d.coupling
-    g.attrs["model"] = d.model
-    g.attrs["wall_time_s"] = float(seconds)
 
 
 def summary_solution(sol, cfg) -> list[str]:

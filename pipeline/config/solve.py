@@ -19,7 +19,8 @@ A plane problem::
     gamma_dot_per_s = 34.0
 
 Every table is a frozen dataclass validated key by key (:func:`pipeline.config.schema.section`); the
-``[closure]`` table is the model name plus that model's parameters (:func:`closures.models.make_model`).
+``[closure]`` table is the model name plus that model's parameters (:func:`pipeline.config.closure.make_model`),
+or ``from = "TABLE.h5"``: the parameters fitted in a closure table (``drumflow fit``).
 ``--set table.key=VALUE`` overrides apply before validation.
 """
 from __future__ import annotations
@@ -30,9 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config.schema import ConfigText, apply_overrides, check_tables, opt, read_toml, section
-from pipeline.errors import ConfigError
+from pipeline.config.closure import make_model
+from pipeline.errors import ConfigError, InputError
+from pipeline.store.closure_table import read_closure_attrs
 
-from closures.models import MODELS, ClosureModel, make_model
+from closures.models import MODELS, ClosureModel
 from closures.solver import CFL_LIMIT, LIMITERS, Controller, Grid, Problem, Scheme, Solution, Solver, State, gaussian_bump
 from closures.steady_drum import COUPLINGS, SteadyDrum, solve_steady_drum
 
@@ -106,15 +109,10 @@ def closure_from_table(path: Path, where: str = "") -> dict:
     """
     import math
 
-    import h5py
-
     try:
-        with h5py.File(path, "r") as f:
-            if "closures" not in f:
-                raise ConfigError(f"{where}closure.from = {str(path)!r}: not a closure table (no /closures)")
-            a = dict(f["closures"].attrs)
-    except OSError as exc:
-        raise ConfigError(f"{where}closure.from = {str(path)!r}: cannot read it ({exc})") from None
+        a = read_closure_attrs(path)
+    except InputError as exc:
+        raise ConfigError(f"{where}closure.from = {str(path)!r}: {str(exc).removeprefix(f'{path}: ')}") from None
     num = lambda k: float(a.get(k, math.nan))
     params = {"model": "bonamy", "gamma_dot_per_s": num("gamma_dot_per_s")}
     if math.isfinite(num("p_a_per_s")) and math.isfinite(num("mu_fitted_p")):
@@ -130,10 +128,9 @@ def closure_from_table(path: Path, where: str = "") -> dict:
 def closure_parameters(table: dict | None, base: Path, source: str = "") -> tuple[str, dict]:
     """The model name and its parameters from a ``[closure]`` table.
 
-    ``model`` names the model (default "bonamy"); the other keys are its parameters.  This is the one
-    place where a ``from = "TABLE.h5"`` key (a closure table from ``drumflow fit``, issue 6) is to be
-    resolved: its fitted values (with the fitted p) would become the parameters that explicit keys
-    then override.  It is not implemented yet and is refused.
+    ``model`` names the model (default "bonamy"); the other keys are its parameters.  A
+    ``from = "TABLE.h5"`` key (a closure table from ``drumflow fit``) is resolved here: its fitted
+    values (with the fitted p) become the parameters, which explicit keys then override.
     """
     where = f"{source}: " if source else ""
     table = dict(table or {})

@@ -1,10 +1,8 @@
 """The drum stage's compiled kernels (:mod:`pipeline.drum.interfaces`): the bicubic turn of a uint8 frame
 and the one-pass flags of a comparison.
 
-numba source, used two ways (:mod:`pipeline.aot`): compiled ahead of time into an extension module
-that a run loads without importing numba (the usual way), or compiled just in time by numba where
-that module cannot be built.  The two give the same results to the bit (tested).  Import this
-module only for the JIT or the build: it imports numba.
+numba functions, compiled on first use and kept in numba's on-disk cache, releasing the GIL
+while they run (the decoding threads go on meanwhile).
 """
 from __future__ import annotations
 
@@ -15,14 +13,6 @@ import numpy as np
 
 CUBIC_A = -0.75  # the Keys cubic's parameter, as cv2.INTER_CUBIC's
 TURN_DRIFT_PX = 1.0 / 64.0  # :func:`turn_cubic_u8`'s largest sample position error (cv2 quantises to 1/32 px)
-
-# the exported kernels and their signatures for the ahead-of-time build (C-ordered arrays only)
-EXPORTS = {
-    "turn_cubic_u8": "u1[:, ::1](u1[:, ::1], f8[:, ::1], i8, i8)",
-    "flag_below": "i4[::1](u1[::1])",
-    "or_changed_either_u8": "void(u1[:, ::1], u1[:, ::1], u1[:, ::1], u1[:, ::1], i8, i8, i4[::1], u1[:, ::1])",
-    "flag_turned_u8": "void(u1[:, ::1], u1[:, ::1], i8[:, ::1], f8[:, :, :, ::1], u1[::1], u1[:, ::1])",
-}
 
 
 @numba.njit(inline="always")

@@ -11,7 +11,7 @@
    from ``[closure] slice`` (its ``/slice`` attribute ``gamma_dot_per_s``) or
    ``[closure] gamma_dot_per_s``.
 
-``write_drum`` writes issue 3's HDF5 layout: ``/interfaces``, ``/interfaces/curvilinear``,
+``write_drum`` writes the drum's HDF5 layout: ``/interfaces``, ``/interfaces/curvilinear``,
 ``/closures``.  The caller (``drumflow run``) writes the root attributes and ``/timing``.
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from pipeline.errors import ConfigError, InputError
+from pipeline.errors import USER_ERRORS, ConfigError, InputError
 from pipeline.frames.readahead import ReadAhead
 from pipeline.frames import open_frames
 from pipeline.store.writer import write
@@ -260,7 +260,7 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
     if prof0 is not None:
         try:
             curv0 = appendix_c(prof0)
-        except InputError as exc:
+        except USER_ERRORS as exc:
             log.warning("the profile extrapolated to zero lag has no appendix C profile (%s)", exc)
     if curv0 is not None:
         # the same without H's highlight-reach correction: the other end of that systematic, for
@@ -268,7 +268,7 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
         try:
             curv0_no_reach = appendix_c(extrapolate_lag(stitch(
                 [restore_highlight_offset(v) for v, _ in modelled], scene.scene.pixel_size_mm)))
-        except InputError as exc:
+        except USER_ERRORS as exc:
             log.warning("the zero-lag profile without the highlight-reach correction has no appendix C "
                         "profile (%s)", exc)
     q = flow_rate_exact(curv.X_mm, curv.H_mm, omega_rpm * RPM, radius_mm)
@@ -314,17 +314,16 @@ def exchange_w_on(curv, X_mm: np.ndarray) -> np.ndarray:
 
 
 def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
-    """Write issue 3's layout; return the groups written.
+    """Write the drum's HDF5 layout; return the groups written.
 
     ``/interfaces``: X_mm, H_mm, S_mm, H_std_mm, S_std_mm (one length, NaN where not seen), attrs
     n_bursts, omega_rpm, radius_mm, lag_frames, lag2_frames, H_lag_bias_rms_mm (rms of
     H(2k) - H(k)), H_zero_lag_mm (2 H(k) - H(2k)) when extracted, and per view its frames, centre_px, axis_from_rim, threshold,
     highlight_radius_px, and the lag-bias model lag_bias_beta, lag_bias_offset_mm, lag_bias_resid_rms_mm.  ``/interfaces/curvilinear``: x_mm, X_mm, H_mm, theta_deg, R_mm,
     q_mm2_per_s, valid; attrs x0_X_mm, x0_H_mm, x0_kind.  ``/closures``: see
-    :func:`closures.fitting.write_closures`, plus gamma_dot_source.
+    :func:`pipeline.store.drum_output.write_closures`, plus gamma_dot_source.
     """
-    from closures.fitting import write_closures
-    from closures.geometry import write_curvilinear
+    from pipeline.store.drum_output import write_closures, write_curvilinear
 
     p = result.profiles
     g = f.create_group("interfaces")
@@ -361,9 +360,8 @@ def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
 
 
 def warm_up() -> None:
-    """Run the drum stage's compiled kernels once on tiny uint8 frames (compiling or loading them),
-    so that processes started side by side (``drumflow batch``) find them cached instead of
-    compiling them all at once."""
+    """Run the drum stage's numba kernels once on tiny uint8 frames: compiled into numba's cache if
+    not there yet, else loaded from it (:func:`pipeline.run.campaign.warm_up`)."""
     from pipeline.drum.interfaces import compare_pieces, turn
 
     rng = np.random.default_rng(0)

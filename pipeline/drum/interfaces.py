@@ -46,7 +46,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pipeline.aot import load as load_compiled
 from pipeline.errors import InputError
 
 log = logging.getLogger("drumflow")
@@ -537,9 +536,11 @@ def compare_turned(prev: np.ndarray, cur: np.ndarray, warps: list, box: tuple[in
 
 
 def kernels():
-    """The compiled kernels of this stage (:mod:`pipeline.drum.drum_kernels`): ahead of time where they can be
-    built (:func:`pipeline.aot.load`; no numba in the process), else numba's JIT."""
-    return load_compiled("pipeline.drum.drum_kernels")
+    """The numba kernels of this stage (:mod:`pipeline.drum.drum_kernels`), imported on first use: numba
+    is loaded only by what compares frames."""
+    from pipeline.drum import drum_kernels
+
+    return drum_kernels
 
 
 def turn_cubic_u8(src: np.ndarray, M: np.ndarray, width: int, height: int) -> np.ndarray:

@@ -1,13 +1,23 @@
 """The frame-reader protocol every format implements, and what the readers share.
 
-Every source has ``len(src)``, ``src.shape`` (rows, cols), ``src.dtype``, ``src.get_frame(i)``
-(a 2-D greyscale array) and iterates over its frames in order.  ``src.fps`` is the frame rate the
-file carries, or None; ``src.name(i)`` names frame ``i`` for error messages.  Pixel coordinates
-follow OpenCV and trackpy: the centre of the top-left pixel is (0, 0), ``x`` is the column and
-``y`` the row.
+Every source is a lazy sequence of 2-D greyscale frames, in the conventions of pims:
+
+* ``len(src)``; ``src[i]`` a (rows, cols) array (negative ``i`` counts from the end);
+  ``src[a:b:c]`` (or a list of indices) a lazy sub-sequence with the same protocol;
+  iteration in order;
+* ``src.frame_shape`` (rows, cols) and ``src.dtype``;
+* ``src.frame_rate`` (Hz) and ``src.timestamps`` ((n,) frame times, s) where the file has them,
+  else None.
+
+The pipeline's own callers use the older names of the same things: ``src.shape``
+(= ``frame_shape``), ``src.fps`` (= ``frame_rate``), ``src.timestamps_s`` (= ``timestamps``),
+``src.get_frame(i)`` (``i`` in 0..n-1) and ``src.name(i)`` (frame ``i`` for error messages).
+Pixel coordinates follow OpenCV and trackpy: the centre of the top-left pixel is (0, 0), ``x`` is
+the column and ``y`` the row.
 """
 from __future__ import annotations
 
+import operator
 import re
 from typing import Iterator, Protocol
 
@@ -18,13 +28,49 @@ IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".bmp"}
 
 
 class FrameSource(Protocol):
-    """The reader protocol every frame format implements."""
+    """The reader protocol every frame format implements (see the module docstring).
+
+    Attributes
+    ----------
+    frame_shape, shape : tuple of int
+        (rows, cols) of every frame (px).
+    dtype : numpy.dtype
+        The frames' dtype (uint8, uint16 or float32).
+    frame_rate, fps : float or None
+        The frame rate the file carries (Hz), or None.
+    timestamps, timestamps_s : (n,) float64 array or None
+        The frame times the file carries (s), or None.
+
+    Examples
+    --------
+    Any reader :func:`pipeline.open_frames` returns has the protocol:
+
+    >>> import numpy as np
+    >>> from pipeline.frames import open_frames
+    >>> src = open_frames(np.arange(24, dtype=np.uint16).reshape(2, 3, 4))
+    >>> len(src), src.frame_shape, src.dtype, src.frame_rate, src.timestamps
+    (2, (3, 4), dtype('uint16'), None, None)
+    >>> src[-1][0].tolist(), [f.shape for f in src[:1]]
+    ([12, 13, 14, 15], [(3, 4)])
+    """
 
     shape: tuple[int, int]
     dtype: np.dtype
     fps: float | None
+    timestamps_s: np.ndarray | None
+
+    @property
+    def frame_shape(self) -> tuple[int, int]: ...
+
+    @property
+    def frame_rate(self) -> float | None: ...
+
+    @property
+    def timestamps(self) -> np.ndarray | None: ...
 
     def __len__(self) -> int: ...
+
+    def __getitem__(self, key): ...
 
     def get_frame(self, i: int) -> np.ndarray: ...
 
@@ -34,19 +80,83 @@ class FrameSource(Protocol):
 
 
 class FrameReader:
-    """What every reader shares: iteration through ``get_frame`` and use as a context manager.
+    """What every reader shares: indexing, slicing, iteration and use as a context manager.
 
-    A reader subclasses this and implements ``__len__`` and ``get_frame(i)`` (and ``close`` when it
-    holds a file open); ``name(i)`` defaults to frame i of the one file at ``self.path``.
+    A reader subclasses this, sets ``shape``, ``dtype`` and ``fps`` (and ``timestamps_s`` when the
+    file has frame times), and implements ``__len__`` and ``get_frame(i)`` for ``i`` in 0..n-1
+    (and ``close`` when it holds a file open); ``name(i)`` defaults to frame i of the one file at
+    ``self.path``.  This class adds the pims-style protocol on top: ``frame_shape``,
+    ``frame_rate``, ``timestamps``, ``src[i]`` (negative indices too) and ``src[a:b:c]`` (a lazy
+    :class:`FrameSubset`).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from pipeline.frames import open_frames
+    >>> src = open_frames(np.zeros((6, 4, 5), np.uint8))
+    >>> len(src), src.frame_shape, src[-1].shape
+    (6, (4, 5), (4, 5))
+    >>> sub = src[1::2]
+    >>> len(sub), sub.frame_numbers
+    (3, [1, 3, 5])
     """
+
+    fps: float | None = None
+    timestamps_s: np.ndarray | None = None
+
+    @property
+    def frame_shape(self) -> tuple[int, int]:
+        """(rows, cols) of every frame (px); the same as ``shape``."""
+        return tuple(self.shape)
+
+    @property
+    def frame_rate(self) -> float | None:
+        """The frame rate the file carries (Hz), or None; the same as ``fps``."""
+        return self.fps
+
+    @property
+    def timestamps(self) -> np.ndarray | None:
+        """(n,) frame times the file carries (s), or None; the same as ``timestamps_s``."""
+        return self.timestamps_s
 
     def name(self, i: int) -> str:
         """What to call frame ``i`` in messages."""
         return f"{self.path}[frame {i}]"
 
+    def _index(self, i) -> int:
+        n = len(self)
+        try:
+            k = operator.index(i)
+        except TypeError:
+            raise TypeError(f"frame indices must be integers, slices or sequences of integers, not {type(i).__name__}") from None
+        if k < 0:
+            k += n
+        if not 0 <= k < n:
+            raise IndexError(f"frame {i} out of range for {n} frames")
+        return k
+
+    def __getitem__(self, key):
+        if isinstance(key, slice):
+            return FrameSubset(self, list(range(len(self)))[key])
+        if isinstance(key, (list, tuple, np.ndarray)) and not (isinstance(key, np.ndarray) and key.ndim == 0):
+            key = np.asarray(key)
+            if key.dtype == bool:
+                if key.shape != (len(self),):
+                    raise IndexError(f"boolean index of shape {key.shape} for {len(self)} frames")
+                key = np.flatnonzero(key)
+            return FrameSubset(self, [self._index(k) for k in key.tolist()])
+        return self.get_frame(self._index(key))
+
     def __iter__(self) -> Iterator[np.ndarray]:
         for i in range(len(self)):
             yield self.get_frame(i)
+
+    def __repr__(self) -> str:
+        rows, cols = self.frame_shape
+        rate = f", {self.frame_rate:g} Hz" if self.frame_rate else ""
+        where = getattr(self, "path", None)
+        return (f"<{type(self).__name__} {len(self)} frames of {rows} x {cols} px, {np.dtype(self.dtype)}{rate}"
+                f"{f': {where}' if where is not None else ''}>")
 
     def close(self) -> None:
         """Release the file (nothing to do for readers that open files per frame)."""
@@ -56,6 +166,41 @@ class FrameReader:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class FrameSubset(FrameReader):
+    """A lazy sub-sequence of another reader (what ``src[a:b:c]`` returns): nothing is read until
+    a frame is asked for.
+
+    ``frame_numbers`` are the frames' indices in the parent (what :func:`pipeline.batch` numbers
+    them by, as trackpy numbers a sliced pims sequence by ``frame_no``); ``timestamps`` the
+    parent's times of those frames.  Closing the subset does not close the parent.
+    """
+
+    def __init__(self, parent: FrameReader, indices: list[int]):
+        self.parent = parent
+        self.indices = [int(i) for i in indices]
+        self.shape = parent.shape
+        self.dtype = parent.dtype
+        self.fps = parent.fps
+        stamps = getattr(parent, "timestamps_s", None)
+        self.timestamps_s = None if stamps is None else np.asarray(stamps)[self.indices]
+        self.path = getattr(parent, "path", None)
+
+    @property
+    def frame_numbers(self) -> list[int]:
+        """The frames' indices in the outermost parent reader."""
+        up = getattr(self.parent, "frame_numbers", None)
+        return [up[i] for i in self.indices] if up is not None else list(self.indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def get_frame(self, i: int) -> np.ndarray:
+        return self.parent.get_frame(self.indices[i])
+
+    def name(self, i: int) -> str:
+        return self.parent.name(self.indices[i])
 
 
 def natural_key(name: str) -> list:

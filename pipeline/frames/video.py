@@ -1,17 +1,18 @@
-"""AVI movies through OpenCV's VideoCapture (its FFmpeg back end), read sequentially.
+"""Video files (AVI, MP4, MOV, MKV, ... every container OpenCV's FFmpeg reads) through OpenCV's
+VideoCapture, read sequentially.
 
-Seeking in an AVI is not frame-exact (a codec with key frames lands on the key frame before the
+Seeking in a video is not frame-exact (a codec with key frames lands on the key frame before the
 target, and OpenCV's position property can be off by one), so this reader never seeks: it
 decodes forward from its current position, and re-opens the file to go back.  Reading the frames
 in order (as the pipeline does) costs one decode per frame; random access costs up to the whole
 movie per backward step.
 
-``fps`` is the frame rate in the AVI header.  A high-speed camera's AVI export often stores a
+``fps`` is the frame rate in the file's header.  A high-speed camera's video export often stores a
 *playback* rate (e.g. 30 fps) instead of the recording rate: check it, and give the recording
-rate in the scene's ``[scene] fps``.  The frame times an AVI carries are those of a constant
+rate in the scene's ``[scene] fps``.  The frame times a video carries are those of a constant
 rate, so ``timestamps_s = arange(n) / fps``.  Frames are 8-bit (OpenCV decodes to 8-bit BGR);
 colour is converted to grey.  Lossless codecs (FFV1, HuffYUV, uncompressed) keep the pixels
-exact; a lossy one (MJPG, XVID) changes them.
+exact; a lossy one (MJPG, XVID, MPEG-4, H.264) changes them.
 """
 from __future__ import annotations
 
@@ -24,13 +25,21 @@ import numpy as np
 from pipeline.errors import InputError
 from pipeline.frames.reader import FrameReader, to_grey
 
+# the containers open_frames hands to this reader (OpenCV's FFmpeg reads more; rename to one of these)
+VIDEO_SUFFIXES = {".avi", ".mp4", ".m4v", ".mov", ".mkv", ".webm", ".wmv", ".mpg", ".mpeg", ".flv", ".ogv", ".mjpeg"}
+
+
+def kind_of(path: Path) -> str:
+    """What to call the file in messages: "AVI" for an .avi, else "video"."""
+    return "AVI" if path.suffix.lower() == ".avi" else "video"
+
 
 def open_capture(path: Path) -> cv2.VideoCapture:
     """An opened VideoCapture on ``path`` (FFmpeg back end), or InputError."""
     cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
     if not cap.isOpened():
         cap.release()
-        raise InputError(f"{path}: not a readable AVI (OpenCV could not open it: corrupt, or an unknown codec)")
+        raise InputError(f"{path}: not a readable {kind_of(path)} (OpenCV could not open it: corrupt, or an unknown codec)")
     return cap
 
 
@@ -44,13 +53,13 @@ def count_frames(path: Path) -> int:
     return n
 
 
-class AviFile(FrameReader):
-    """An AVI movie as a frame source, read forward only.
+class VideoFile(FrameReader):
+    """A video file (any container OpenCV's FFmpeg reads) as a frame source, read forward only.
 
     Parameters
     ----------
     path : str or Path
-        The ``.avi`` file.
+        The ``.avi``, ``.mp4``, ``.mov``, ``.mkv``, ... file.
 
     Attributes
     ----------
@@ -65,14 +74,14 @@ class AviFile(FrameReader):
     def __init__(self, path: str | Path):
         self.path = Path(path)
         if not self.path.is_file():
-            raise InputError(f"{self.path}: AVI file not found")
+            raise InputError(f"{self.path}: {kind_of(self.path)} file not found")
         self._lock = threading.Lock()
         self._cap = open_capture(self.path)
         self._next = 0  # index of the frame the next read() returns
         n = int(round(self._cap.get(cv2.CAP_PROP_FRAME_COUNT)))
         self._n = n if n > 0 else count_frames(self.path)
         if self._n == 0:
-            raise InputError(f"{self.path}: the AVI holds no frames")
+            raise InputError(f"{self.path}: the {kind_of(self.path)} holds no frames")
         rate = float(self._cap.get(cv2.CAP_PROP_FPS))
         self.fps = rate if rate > 0 and np.isfinite(rate) else None
         self.timestamps_s = np.arange(self._n) / self.fps if self.fps else None
@@ -109,10 +118,12 @@ class AviFile(FrameReader):
         return img
 
     def _short(self, i: int) -> InputError:
-        return InputError(f"{self.name(i)}: unreadable frame (the AVI header says {self._n} frames; "
+        return InputError(f"{self.name(i)}: unreadable frame (the {kind_of(self.path)} header says {self._n} frames; "
                           "the file is truncated or corrupt)")
 
 
     def close(self) -> None:
         self._cap.release()
 
+
+AviFile = VideoFile  # the older name, kept for its callers

@@ -35,7 +35,7 @@ is computed here with :func:`closures.porthole.curve_for` for the slices' bead d
 ``report.html`` embeds the PNGs (base64) with the closure tables and the fitted parameters of every
 slice and drum run, so it is one file that can be mailed.
 
-Conventions: the gravity frame of physics.md (X right, Z up, mm, origin on the drum axis); z is
+Conventions (docs/conventions.md): the gravity frame (X right, Z up, mm, origin on the drum axis); z is
 measured from the free surface (z < 0 in the layer); x along the interface from its top point P.
 The force is eq. 14 in the paper's convention (p = gamma_dot / 2), with mu and eta fitted in that
 convention, as in the paper's fig. 10.

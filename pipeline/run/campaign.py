@@ -32,7 +32,7 @@ from pathlib import Path
 import h5py
 
 from pipeline.config.schema import apply_overrides, read_toml
-from pipeline.errors import ConfigError, InputError
+from pipeline.errors import USER_ERRORS, ConfigError, InputError
 from pipeline.store.writer import atomic_path
 from pipeline.config.scene import Scene, scene_from_doc
 
@@ -144,7 +144,7 @@ def compute(job: Job) -> tuple[str, bytes | None, str]:
         with h5py.File(buf, "w") as f:
             analyse_into(scene, f)
         return "done", buf.getvalue(), ""
-    except InputError as exc:
+    except USER_ERRORS as exc:
         return "failed", None, str(exc)
     except Exception as exc:  # a failing scene must not stop the others: report it
         return "failed", None, f"internal error: {type(exc).__name__}: {exc}"
@@ -219,10 +219,11 @@ def run_batch(jobs: list[Job], *, workers: int = 0, scheduler: str | None = None
 
 
 def warm_up(jobs: list[Job]) -> None:
-    """Build (or compile) the kernels the jobs need in this process first, so that parallel workers
-    only load them: the ahead-of-time modules (:mod:`pipeline.aot`) are then built once, not by every
-    worker at once, and where numba's JIT runs instead, workers compiling and writing its on-disk
-    cache at once can corrupt it (numba issue #4807)."""
+    """Compile the numba kernels the jobs need into numba's cache here, before the workers start.
+
+    Workers then load them instead of each compiling the same kernels at once (CPU for nothing on a
+    cold cache), and numba's cache index, which has no lock between processes, is not rewritten by
+    several compiling workers at the same time."""
     from pipeline.run.scene_runner import warm_up as warm
 
     warm({j.doc["scene"]["kind"] for j in jobs})

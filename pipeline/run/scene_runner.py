@@ -1,19 +1,18 @@
-"""Run one scene end to end and write its HDF5 output (used by ``drumflow run`` and ``batch``).
+"""Running one scene: decode its frames, analyse them, write the HDF5 output.
 
-Speed: a run starts decoding its frames (:func:`early_frames`, a forked child) before it imports
-the analysis (h5py, scipy.special for a slice, the compiled kernels: :mod:`pipeline.aot`), so on
-two cores the decoding and the start-up overlap, and then the decoding and the analysis.
+A run starts decoding its frames in background threads (:func:`early_frames`) before it imports
+the analysis (h5py, scipy, the numba kernels), so that on two cores the decoding overlaps the
+start-up, and then the analysis of the frames already decoded.
 """
 from __future__ import annotations
 
 import dataclasses
-import gc
 import logging
 import time
 from pathlib import Path
 
 from pipeline.errors import InputError
-from pipeline.frames.readahead import ForkedDecoder, Prefetcher, decode_workers, frames_ahead, prefetch
+from pipeline.frames.readahead import Prefetcher, decode_workers, frames_ahead, prefetch
 from pipeline.frames import open_frames
 from pipeline.config.scene import Scene, scene_views
 
@@ -25,9 +24,8 @@ PREFETCH_MIN_FRAMES = 24  # below this, decoding ahead gains nothing (once the a
 
 def frame_stream(source, progress: bool, desc: str, wanted=None):
     """The source's frames in order, decoded ahead in a thread for all but tiny movies; frames not
-    ``wanted`` are not decoded (None in their place).  ``source`` may be a running :class:`Prefetcher`
-    or :class:`ForkedDecoder`."""
-    if isinstance(source, (Prefetcher, ForkedDecoder)):
+    ``wanted`` are not decoded (None in their place).  ``source`` may be a running :class:`Prefetcher`."""
+    if isinstance(source, Prefetcher):
         if wanted is not None:
             source.set_wanted(wanted)
         frames = source
@@ -42,14 +40,7 @@ def frame_stream(source, progress: bool, desc: str, wanted=None):
     return iter(tqdm(frames, total=len(source), desc=desc, unit="frame", leave=False))
 
 
-LOCATE_THREADS = 2  # threads locating the frames of a run (the machine's two cores)
-
-
-def locate_threads_for(frames) -> int:
-    """Threads to locate a run's frames in: one beside a forked decoder, which keeps the other core
-    busy (a second thread only added ~0.17 s of CPU to a 1000-frame run, at no gain in its wall
-    time), else :data:`LOCATE_THREADS`."""
-    return 1 if isinstance(frames, ForkedDecoder) else LOCATE_THREADS
+LOCATE_THREADS = 2  # threads locating the frames of one run (the kernels release the GIL)
 
 
 def run_settings(settings, locate_threads: int):
@@ -58,25 +49,21 @@ def run_settings(settings, locate_threads: int):
     return dataclasses.replace(settings, locate_threads=locate_threads)
 
 
-def early_frames(scene: Scene) -> Prefetcher | ForkedDecoder | None:
-    """Start decoding a scene's frames now, in the background (None for a drum scene of several
+def early_frames(scene: Scene) -> Prefetcher | None:
+    """Start decoding a scene's frames now, in background threads (None for a drum scene of several
     views, whose frames are read view by view).
 
-    Called before the analysis is imported, so that the decoding overlaps the start-up: in a forked
-    child process for a directory of images (:class:`pipeline.frames.readahead.ForkedDecoder`: the imports
-    would starve decoding threads of the GIL), else in threads.  At most
+    Called before the analysis is imported, so that the decoding overlaps the start-up.  At most
     :data:`pipeline.frames.readahead.AHEAD_BUDGET_MB` of decoded frames are held; the caller closes it.
     """
     if scene.scene.kind == "drum" and scene_views(scene):
         return None
     source = open_frames(scene.frames_path)
-    if ForkedDecoder.usable(source):
-        return ForkedDecoder(source, ahead=frames_ahead(source))
     return Prefetcher(source, ahead=frames_ahead(source), workers=decode_workers(source))
 
 
 def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previous: Path | None = None,
-              frames: Prefetcher | ForkedDecoder | None = None,
+              frames: Prefetcher | None = None,
               locate_threads: int = 1) -> tuple[list[str], dict, str]:
     """Analyse a slice scene into the open HDF5 file ``f``; returns (groups, timing, summary).
 
@@ -157,8 +144,8 @@ def write_stages(f, steps: list, timing: dict) -> None:
 
 
 def warm_up(kinds: set[str]) -> None:
-    """Run each kind's compiled kernels once on a tiny input (building, compiling or loading them:
-    :mod:`pipeline.aot`)."""
+    """Run the numba kernels of each kind of scene ("slice", "drum") once on a tiny input: compiled
+    into numba's on-disk cache if not there yet, else loaded from it."""
     import numpy as np
 
     if "slice" in kinds:  # imported per kind: a drum run needs none of the slice's modules (scipy.special)
@@ -182,25 +169,6 @@ def warm_up(kinds: set[str]) -> None:
         except ImportError:
             return
         drum_warm_up()
-
-
-def settle_start_up(kind: str | None) -> None:
-    """End a quiet start-up: load the compiled kernels of a ``kind`` ("slice" or "drum") scene
-    (:func:`warm_up`; None: a run that reads no frames needs none), then freeze every object made
-    so far out of the garbage collector's sight (``gc.freeze``) and turn the collector on.
-    Nothing to do when the collector is on.
-
-    ``drumflow run`` starts with the collector off (:data:`pipeline.cli.main.QUIET_START`): the imports
-    make objects that live as long as the process (~75 000 with the kernels compiled ahead of time;
-    ~1e6 where numba's JIT loads them, whose collections cost ~0.1 s).  Frozen, they are never
-    scanned again; what the analysis makes afterwards is collected as usual, so memory stays flat
-    however long the movie.
-    """
-    if gc.isenabled():
-        return
-    warm_up({kind} if kind else set())
-    gc.freeze()
-    gc.enable()
 
 
 def resolve_fps(scene: Scene, source=None) -> tuple[Scene, str]:
@@ -237,7 +205,7 @@ def write_frames_info(f, scene: Scene, fps_source: str, source=None) -> None:
 
 
 def analyse_into(scene: Scene, f, *, progress: bool = False, steps: list | None = None,
-                 previous: Path | None = None, frames: Prefetcher | ForkedDecoder | None = None,
+                 previous: Path | None = None, frames: Prefetcher | None = None,
                  locate_threads: int = 1) -> str:
     """Analyse ``scene`` into the open (writable) HDF5 file ``f``; returns the summary text.
 
@@ -281,7 +249,7 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
 
     ``update``: reuse the stages of an existing ``out`` whose inputs and settings are unchanged
     (the file is still rewritten atomically).  A scene's frames are decoded from the start
-    (:func:`early_frames`), and a slice's located in :func:`locate_threads_for` threads.
+    (:func:`early_frames`), and a slice's located in :data:`LOCATE_THREADS` threads.
     """
     from pipeline.store.writer import check_target
 
@@ -293,7 +261,7 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
     frames = None if update else early_frames(scene)
     try:
         from pipeline.store.writer import atomic_h5
-        from pipeline.run.planner import FRAME_STAGES, plan
+        from pipeline.run.planner import plan
 
         steps = plan(scene, out, update)
         if update:
@@ -303,12 +271,9 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
             if any(s.stage == "track" and s.action == "run" for s in steps):
                 frames = early_frames(scene)
         out = check_target(out, force)
-        # kernels only for the stages that read frames: an --update of the fits loads none (~0.3 s)
-        reads_frames = any(s.action == "run" and s.stage in FRAME_STAGES for s in steps)
-        settle_start_up(scene.scene.kind if reads_frames else None)
         with atomic_h5(out, force) as f:
             summary = analyse_into(scene, f, progress=progress, steps=steps, previous=out if update else None,
-                                   frames=frames, locate_threads=locate_threads_for(frames))
+                                   frames=frames, locate_threads=LOCATE_THREADS)
     finally:
         if frames is not None:
             frames.close()

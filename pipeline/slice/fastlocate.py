@@ -1,5 +1,5 @@
 """The fast path of binarise + locate: a few numba passes over the frame, one small kernel per bead
-(the kernels are in :mod:`pipeline.slice.locate_kernels`, compiled ahead of time: :mod:`pipeline.aot`).
+(the kernels are in :mod:`pipeline.slice.locate_kernels`).
 
 It measures what :func:`pipeline.slice.binarise.binarise` followed by :func:`pipeline.slice.locate.locate` with
 the ``gaussian`` estimator measures (the same fixed point of the same Gaussian-weighted centre of
@@ -52,39 +52,32 @@ import math
 
 import numpy as np
 
-from pipeline.aot import load as load_compiled
 from pipeline.slice.binarise import BinariseSettings
 from pipeline.errors import InputError
+from pipeline.slice import locate_kernels
 from pipeline.slice.locate import Features, LocateSettings
+from pipeline.slice.locate_kernels import (DEBLEND_ROUNDS, DIP, LEVEL_STEP, MIN_PAIR_PX, MIN_SPLIT_PX, NFINE,
+                                           NOTSU, SPLIT_EXCESS_PX2)
 
 REFINE_TOL_PX = 5e-3   # the refine stops when a step is below this (px); the error left is < 1e-3 px
 REFINE_ITERS = 8       # and after this many steps in any case
-LEVEL_STEP = 3         # the level is estimated on every third pixel in each direction
-# deblending (fast_locate(deblend=True)):
-DIP = 0.9              # two maxima are two highlights when the signal between dips below DIP x the dimmer
-MIN_PAIR_PX = 4.5      # closer maxima are taken for one highlight (and split again if it is elongated)
-DEBLEND_ROUNDS = 2     # passes refining crowded beads with their neighbours' spots subtracted
-SPLIT_EXCESS_PX2 = 0.15  # a window this elongated (covariance eigenvalue difference) holds two highlights
-MIN_SPLIT_PX = 3.0     # and is split into two when they settle at least this far apart
 FAST_METHODS = ("auto", "otsu", "fixed")  # binarise methods the fast path implements
 
 
 def kernels():
-    """The compiled kernels (:mod:`pipeline.slice.locate_kernels`): ahead of time where they can be built
-    (:func:`pipeline.aot.load`; no numba in the process), else numba's JIT."""
-    return load_compiled("pipeline.slice.locate_kernels")
+    """The numba kernels (:mod:`pipeline.slice.locate_kernels`)."""
+    return locate_kernels
 
 
-def image_code(img: np.ndarray) -> tuple[np.ndarray, str]:
-    """``img`` as a C-ordered array of a dtype the kernels are compiled for, and that dtype's code
-    ("u1", "u2", "f4", "f8"): other integer frames become float64 (exact to 2^53 grey levels; the
-    kernels work in float32 whatever the input)."""
+KERNEL_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float32), np.dtype(np.float64))
+
+
+def kernel_image(img: np.ndarray) -> np.ndarray:
+    """``img`` as a C-ordered array of one of :data:`KERNEL_DTYPES`: other integer frames become
+    float64 (exact to 2^53 grey levels; the kernels work in float32 whatever the input), so that
+    numba compiles (and caches) one specialisation per dtype of these four only."""
     img = np.ascontiguousarray(img)
-    codes = {np.dtype(np.uint8): "u1", np.dtype(np.uint16): "u2", np.dtype(np.float32): "f4",
-             np.dtype(np.float64): "f8"}
-    if img.dtype not in codes:
-        img = img.astype(np.float64)
-    return img, codes[img.dtype]
+    return img if img.dtype in KERNEL_DTYPES else img.astype(np.float64)
 
 
 def supports(bset: BinariseSettings, lset: LocateSettings) -> bool:
@@ -97,17 +90,14 @@ def supports(bset: BinariseSettings, lset: LocateSettings) -> bool:
 
 def smooth_background(frame: np.ndarray, block_px: int, invert: bool = False) -> np.ndarray:
     """The smooth local background (rows, cols) float32 of a frame (step 1 of the module docstring)."""
-    img, code = image_code(frame)
+    img = kernel_image(frame)
     top = np.float32(img.max()) if invert else np.float32(0)
     grey = top - img.astype(np.float32) if invert else img.astype(np.float32)
-    signal = getattr(kernels(), f"signal_{code}")
-    return grey - signal(img, max(int(block_px), 3), bool(invert), top, full_spans(*img.shape))
+    return grey - kernels().frame_signal(img, max(int(block_px), 3), bool(invert), top, full_spans(*img.shape))
 
 
 # ------------------------------------------------------------------------------------ level
 
-NFINE = 4096   # fine bins of the level histogram
-NOTSU = 256    # Otsu's bins (as pipeline.slice.binarise.otsu_level): NFINE / NOTSU fine bins each
 
 
 def signal_level(signal: np.ndarray, method: str = "auto", step: int = LEVEL_STEP) -> float:
@@ -120,7 +110,7 @@ def signal_level(signal: np.ndarray, method: str = "auto", step: int = LEVEL_STE
     step : every ``step``-th pixel in each direction is sampled
     """
     sig = np.ascontiguousarray(signal, np.float32)
-    return float(kernels().level_f4(sig, int(step), method == "otsu", full_spans(*sig.shape))[0])
+    return float(kernels().signal_level(sig, int(step), method == "otsu", full_spans(*sig.shape))[0])
 
 
 # ------------------------------------------------------------------------------------ the path
@@ -188,7 +178,7 @@ def fast_locate(frame: np.ndarray, bset: BinariseSettings, lset: LocateSettings,
     ``round(size_px / 2) + 1`` px of the peak (the blob's area for an isolated highlight: the area
     cut ``max_area_px`` applies to this windowed area), ``mass`` their summed signal.
     """
-    img, code = image_code(frame)
+    img = kernel_image(frame)
     if img.ndim != 2:
         raise ValueError(f"fast_locate needs a grey frame, got shape {img.shape}")
     if img.dtype.kind == "f" and not np.isfinite(img).all():
@@ -202,11 +192,10 @@ def fast_locate(frame: np.ndarray, bset: BinariseSettings, lset: LocateSettings,
     mode = {"fixed": 0, "auto": 1, "otsu": 2}[bset.method]
     sigma, half = refine_window(lset.size_px)
     area_half = max(2, int(round(lset.size_px / 2))) + 1
-    x, y, mass, area, _ = getattr(kernels(), f"locate_{code}")(
-        img, max(int(bset.background_px), 3), bool(bset.invert), top, mode,
-                                  float(bset.threshold or 0.0), np.ascontiguousarray(row_spans, np.int64),
-                                  int(lset.min_area_px), int(lset.max_area_px), area_half, 2 * half,
-                                  float(sigma), half, REFINE_ITERS, REFINE_TOL_PX, lset.size_px / 4, bool(deblend))
+    x, y, mass, area, _ = kernels().locate(
+        img, max(int(bset.background_px), 3), bool(bset.invert), top, mode, float(bset.threshold or 0.0),
+        np.ascontiguousarray(row_spans, np.int64), int(lset.min_area_px), int(lset.max_area_px), area_half,
+        2 * half, float(sigma), half, REFINE_ITERS, REFINE_TOL_PX, lset.size_px / 4, bool(deblend))
     return Features(x, y, mass, area)
 
 
@@ -222,6 +211,5 @@ def add_centres(hist: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, oversample
     hist : (rows * oversample, cols * oversample) float array, updated in place
     x_px, y_px : (n,) centres (px)
     """
-    add = kernels().add_centres_f4 if hist.dtype == np.float32 else kernels().add_centres_f8
-    add(hist, np.ascontiguousarray(x_px, np.float64), np.ascontiguousarray(y_px, np.float64),
-                 int(oversample))
+    kernels().add_centres(hist, np.ascontiguousarray(x_px, np.float64), np.ascontiguousarray(y_px, np.float64),
+                          int(oversample))

@@ -31,7 +31,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pipeline.aot import load as load_compiled
 
 if TYPE_CHECKING:  # scipy is imported by the k-d tree reference only: the numba linker needs none
     from scipy.spatial import cKDTree
@@ -168,9 +167,11 @@ def link_window_kdtree(points: list[np.ndarray], settings: LinkSettings, first_f
 
 
 def kernels():
-    """The compiled kernels (:mod:`pipeline.slice.link_kernels`): ahead of time where they can be built
-    (:func:`pipeline.aot.load`; no numba in the process), else numba's JIT."""
-    return load_compiled("pipeline.slice.link_kernels")
+    """The numba kernels (:mod:`pipeline.slice.link_kernels`), imported on first use: numba is loaded
+    only by what links tracks."""
+    from pipeline.slice import link_kernels
+
+    return link_kernels
 
 
 def _columns(points: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

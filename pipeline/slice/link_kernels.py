@@ -1,6 +1,6 @@
-"""The compiled kernels of :mod:`pipeline.slice.link` (the window linker's grid search and its track
-summaries): numba source, compiled ahead of time or by numba's JIT (:mod:`pipeline.aot`; the same
-results to the bit).  Import this module only for the JIT or the build: it imports numba.
+"""The compiled kernels of :mod:`pipeline.slice.link` (the window linker's grid search, :func:`link`,
+and its track summaries, :func:`summarise`): numba functions, compiled on first use and kept in
+numba's on-disk cache, releasing the GIL while they run.
 """
 from __future__ import annotations
 
@@ -8,12 +8,6 @@ import math
 
 import numba
 import numpy as np
-
-# the exported kernels and their signatures for the ahead-of-time build (C-ordered arrays only)
-EXPORTS = {
-    "link": "i8[:, ::1](f8[::1], f8[::1], i8[::1], f8, f8, i8)",
-    "summarise": "f8[:, ::1](f8[::1], f8[::1], i8[::1], i8[:, ::1])",
-}
 
 
 @numba.njit(cache=True, nogil=True)
@@ -75,7 +69,7 @@ def _within(px, py, start, order, x0, y0, cell, ncx, ncy, qx, qy, r, out, cap):
 
 
 @numba.njit(cache=True, nogil=True)
-def _link(px, py, off, search, tol, min_length):
+def link(px, py, off, search, tol, min_length):
     """The linking rule (module docstring) on one window; returns members (n_tracks, w) of
     frame-local indices, -1 where absent, for the tracks of at least ``min_length`` frames."""
     w = off.size - 1
@@ -202,7 +196,7 @@ def _link(px, py, off, search, tol, min_length):
 
 
 @numba.njit(cache=True, nogil=True)
-def _summarise(px, py, off, members):
+def summarise(px, py, off, members):
     """Per track: mean position, least-squares velocity (per frame), length and mean frame."""
     n, w = members.shape
     out = np.full((6, n), np.nan)
@@ -234,8 +228,3 @@ def _summarise(px, py, off, members):
         out[4, t] = s
         out[5, t] = tm
     return out
-
-
-# the entry points the Python side calls (see EXPORTS)
-link = _link
-summarise = _summarise

@@ -37,7 +37,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pipeline.aot import load as load_compiled
 from pipeline.slice.binarise import band_pass, disc
 
 _CROSS = np.ones((3, 3), np.uint8)
@@ -137,9 +136,11 @@ def grey_centres(labels: np.ndarray, signal: np.ndarray, n: int) -> tuple[np.nda
 
 
 def kernels():
-    """The compiled kernels of the Gaussian and disc estimators (in :mod:`pipeline.slice.locate_kernels`):
-    ahead of time where they can be built (:func:`pipeline.aot.load`), else numba's JIT."""
-    return load_compiled("pipeline.slice.locate_kernels")
+    """The numba kernels of the Gaussian and disc estimators (:mod:`pipeline.slice.locate_kernels`),
+    imported on first use: numba is loaded only by what locates beads."""
+    from pipeline.slice import locate_kernels
+
+    return locate_kernels
 
 
 def gaussian_centres(signal: np.ndarray, start: np.ndarray, size_px: float, iters: int = 8) -> np.ndarray:

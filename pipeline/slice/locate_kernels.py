@@ -1,11 +1,12 @@
 """The compiled kernels of bead location (:mod:`pipeline.slice.fastlocate`, and the Gaussian and disc
-estimators of :mod:`pipeline.slice.locate`): numba source.
+estimators of :mod:`pipeline.slice.locate`): numba functions, compiled on first use and kept in
+numba's on-disk cache (``cache=True``), releasing the GIL while they run (``nogil=True``) so that
+threads locate frames in parallel.  The steps are described in :mod:`pipeline.slice.fastlocate`.
 
-Used two ways (:mod:`pipeline.aot`): compiled ahead of time into an extension module that a run
-loads without importing numba, or by numba's JIT where that module cannot be built; the same
-results to the bit (tested).  The steps are described in :mod:`pipeline.slice.fastlocate`.  Import this
-module only for the JIT or the build: it imports numba.  ``EXPORTS`` names the entry points the
-Python side calls, one per input dtype (the JIT's aliases below them dispatch on any type).
+The entry points are :func:`locate`, :func:`frame_signal`, :func:`signal_level`,
+:func:`add_centres`, :func:`gauss_refine` and :func:`disc_refine`; the callers pass C-ordered
+arrays of a few dtypes (:func:`pipeline.slice.fastlocate.kernel_image`), so that numba compiles few
+specialisations.
 """
 from __future__ import annotations
 
@@ -14,22 +15,16 @@ import math
 import numba
 import numpy as np
 
-from pipeline.slice.fastlocate import DEBLEND_ROUNDS, DIP, LEVEL_STEP, MIN_PAIR_PX, MIN_SPLIT_PX, NFINE, NOTSU, SPLIT_EXCESS_PX2
-
-_LOCATE = ("Tuple((f8[::1], f8[::1], f8[::1], i4[::1], f4))({}[:, ::1], i8, b1, f4, i8, f8, i8[:, ::1], i8, i8, i8, "
-           "i8, f8, i8, i8, f8, f8, b1)")
-_SIGNAL = "f4[:, ::1]({}[:, ::1], i8, b1, f4, i8[:, ::1])"
-_ADD = "void({}[:, ::1], f8[::1], f8[::1], i8)"
-# the exported kernels and their signatures for the ahead-of-time build (C-ordered arrays only)
-EXPORTS = {
-    **{f"locate_{t}": _LOCATE.format(t) for t in ("u1", "u2", "f4", "f8")},
-    **{f"signal_{t}": _SIGNAL.format(t) for t in ("u1", "u2", "f4", "f8")},
-    "level_f4": "UniTuple(f8, 2)(f4[:, ::1], i8, b1, i8[:, ::1])",
-    "add_centres_f4": _ADD.format("f4"),
-    "add_centres_f8": _ADD.format("f8"),
-    "gauss_refine": "f8[:, ::1](f4[:, ::1], f8[::1], f8[::1], f8, i8, i8)",
-    "disc_refine": "Tuple((f8[:, ::1], f8[::1], b1[::1]))(f4[:, ::1], f8[::1], f8[::1], f8, i8, f8)",
-}
+# The constants of the steps (:mod:`pipeline.slice.fastlocate` describes them), compiled into the kernels.
+LEVEL_STEP = 3         # the level is estimated on every third pixel in each direction
+# deblending (fast_locate(deblend=True)):
+DIP = 0.9              # two maxima are two highlights when the signal between dips below DIP x the dimmer
+MIN_PAIR_PX = 4.5      # closer maxima are taken for one highlight (and split again if it is elongated)
+DEBLEND_ROUNDS = 2     # passes refining crowded beads with their neighbours' spots subtracted
+SPLIT_EXCESS_PX2 = 0.15  # a window this elongated (covariance eigenvalue difference) holds two highlights
+MIN_SPLIT_PX = 3.0     # and is split into two when they settle at least this far apart
+NFINE = 4096   # fine bins of the level histogram
+NOTSU = 256    # Otsu's bins (as :func:`pipeline.slice.binarise.otsu_level`): NFINE / NOTSU fine bins each
 
 
 @numba.njit(cache=True, nogil=True)
@@ -92,7 +87,7 @@ def _interp_table(n, block):
 
 
 @numba.njit(cache=True, nogil=True)
-def _signal(img, block, invert, top, span):
+def frame_signal(img, block, invert, top, span):
     """The frame (``top - frame`` if ``invert``) minus its smooth background, (rows, cols) float32,
     computed in each row's columns [span[r, 0], span[r, 1]) and 0 elsewhere (the background is
     always estimated from the whole frame)."""
@@ -146,7 +141,7 @@ def _cum_at(cum, hist, lo, bw, x, kmax):
 
 
 @numba.njit(cache=True, nogil=True)
-def _level(sig, step, otsu_only, span):
+def signal_level(sig, step, otsu_only, span):
     """Otsu's level of the signal sampled every ``step`` px (rows and columns, within each row's
     span), or (``otsu_only`` False) the auto level; and the pedestal (median below Otsu's level)."""
     rows, cols = sig.shape
@@ -733,13 +728,13 @@ def _pad_spans(span, pad, cols):
 
 
 @numba.njit(cache=True, nogil=True)
-def _locate(img, block, invert, top, level_mode, fixed_level, span, min_area, max_area, area_half, reach,
+def locate(img, block, invert, top, level_mode, fixed_level, span, min_area, max_area, area_half, reach,
             sigma, half, iters, tol, distance, deblend):
     """The whole fast path on one frame; returns x, y, mass, area of the beads kept, and the level."""
     rows, cols = img.shape
     padded = _pad_spans(span, half + 1, cols)  # the refine window reaches beyond a seed's span
-    sig = _signal(img, block, invert, top, padded)
-    level, pedestal = _level(sig, LEVEL_STEP, level_mode == 2, span)
+    sig = frame_signal(img, block, invert, top, padded)
+    level, pedestal = signal_level(sig, LEVEL_STEP, level_mode == 2, span)
     if level_mode == 0:
         level = fixed_level
     level = np.float32(level)
@@ -768,7 +763,7 @@ def _locate(img, block, invert, top, level_mode, fixed_level, span, min_area, ma
 
 
 @numba.njit(cache=True, nogil=True)
-def _add_centres(hist, x, y, oversample):
+def add_centres(hist, x, y, oversample):
     rows, cols = hist.shape
     for i in range(x.size):
         c = min(max(int((x[i] + 0.5) * oversample), 0), cols - 1)
@@ -778,7 +773,7 @@ def _add_centres(hist, x, y, oversample):
 
 
 @numba.njit(cache=True, nogil=True)
-def _gauss_refine(signal, x, y, sigma, half, iters):
+def gauss_refine(signal, x, y, sigma, half, iters):
     rows, cols = signal.shape
     n = x.size
     out = np.empty((n, 2))
@@ -824,7 +819,7 @@ def _gauss_refine(signal, x, y, sigma, half, iters):
 
 
 @numba.njit(cache=True, nogil=True)
-def _disc_refine(signal, x, y, radius, iters, tol):
+def disc_refine(signal, x, y, radius, iters, tol):
     rows, cols = signal.shape
     n = x.size
     out = np.empty((n, 2))
@@ -877,13 +872,3 @@ def _disc_refine(signal, x, y, radius, iters, tol):
         out[i, 1] = yc
         mass[i] = m
     return out, mass, valid
-
-
-# the entry points the Python side calls, one name per input dtype (numba's JIT: one dispatcher
-# under several names, typed per call; ahead of time: one compiled function each, see EXPORTS)
-locate_u1 = locate_u2 = locate_f4 = locate_f8 = _locate
-signal_u1 = signal_u2 = signal_f4 = signal_f8 = _signal
-level_f4 = _level
-add_centres_f4 = add_centres_f8 = _add_centres
-gauss_refine = _gauss_refine
-disc_refine = _disc_refine

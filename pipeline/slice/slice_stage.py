@@ -56,18 +56,34 @@ class SliceSettings:
     locate_threads: int = 1  # threads locate_frames locates in (a run option; results do not depend on it)
 
 
+def frame_settings(size_px: float = 5.0, *, invert: bool = False, method: str = "auto",
+                   threshold_method: str = "auto", threshold: float | None = None, background_px: int = 0,
+                   block_px: int = 0, min_area_px: int = 0, max_area_px: int = 0,
+                   noise_px: float = 1.0) -> tuple[BinariseSettings, LocateSettings]:
+    """The binarise and locate settings of one frame, with the defaults every caller shares.
+
+    The one place the defaults are resolved: a scene (:func:`slice_settings`), ``drumflow locate``
+    and :func:`pipeline.locate` all come here, so that they find the same beads in the same frame.
+    A 0 means "from the blob size": ``background_px`` 3 x size, ``block_px`` 4 x size (odd),
+    ``min_area_px`` size^2 / 10 (at least 2), ``max_area_px`` 4 x size^2; ``method="auto"`` is
+    :func:`pipeline.slice.locate.choose_method` (gaussian below 8 px, disc from 8 px).
+    """
+    bs = BinariseSettings(method=threshold_method, threshold=threshold, invert=bool(invert),
+                          background_px=background_px or int(round(3 * size_px)),
+                          block_px=block_px or int(round(4 * size_px)) | 1)
+    ls = LocateSettings(method=choose_method(method, size_px), size_px=float(size_px), noise_px=noise_px,
+                        min_area_px=min_area_px or max(2, int(size_px * size_px / 10)),
+                        max_area_px=max_area_px or int(4 * size_px * size_px))
+    return bs, ls
+
+
 def slice_settings(scene: Scene) -> SliceSettings:
     """Resolve the scene's defaults (sizes in pixels from the bead diameter and blob size)."""
     d_px = scene.beads.diameter_mm / scene.scene.pixel_size_mm
-    size = scene.locate.size_px
-    b = scene.binarise
-    bs = BinariseSettings(method=b.method, threshold=b.threshold, invert=b.invert,
-                          background_px=b.background_px or int(round(3 * size)),
-                          block_px=b.block_px or int(round(4 * size)) | 1)
-    loc = scene.locate
-    ls = LocateSettings(method=choose_method(loc.method, size), size_px=size, noise_px=loc.noise_px,
-                        min_area_px=loc.min_area_px or max(2, int(size * size / 10)),
-                        max_area_px=loc.max_area_px or int(4 * size * size))
+    b, loc = scene.binarise, scene.locate
+    bs, ls = frame_settings(loc.size_px, invert=b.invert, method=loc.method, threshold_method=b.method,
+                            threshold=b.threshold, background_px=b.background_px, block_px=b.block_px,
+                            min_area_px=loc.min_area_px, max_area_px=loc.max_area_px, noise_px=loc.noise_px)
     t = scene.track
     lk = LinkSettings(window=t.window, min_length=t.min_length, search_px=t.search_px or d_px / 2,
                       tolerance_px=t.tolerance_px or d_px / 6)
@@ -75,6 +91,15 @@ def slice_settings(scene: Scene) -> SliceSettings:
                          scene.drum.gap_mm, scene.profile.layer_mm or scene.beads.diameter_mm,
                          scene.beads.porthole_factor, scene.profile.frame_fraction, scene.drum.omega_rpm,
                          scene.drum.centre_px, scene.locate.crop)
+
+
+def locate_image(frame: np.ndarray, binarise_settings: BinariseSettings, locate_settings: LocateSettings,
+                 row_spans: np.ndarray | None = None) -> Features:
+    """Binarise and locate one (rows, cols) frame (see :func:`locate_frame`)."""
+    if fast_supports(binarise_settings, locate_settings):
+        return fast_locate(frame, binarise_settings, locate_settings, row_spans)
+    mask, signal = binarise(frame, binarise_settings)
+    return locate(mask, signal, locate_settings)
 
 
 def locate_frame(frame: np.ndarray, settings: SliceSettings, row_spans: np.ndarray | None = None) -> Features:
@@ -86,10 +111,7 @@ def locate_frame(frame: np.ndarray, settings: SliceSettings, row_spans: np.ndarr
     :func:`pipeline.slice.locate.locate`.  ``row_spans`` ((rows, 2) columns [lo, hi) per row, from
     :func:`pipeline.slice.fastlocate.crop_spans`) crops the fast path to the area holding beads.
     """
-    if fast_supports(settings.binarise, settings.locate):
-        return fast_locate(frame, settings.binarise, settings.locate, row_spans)
-    mask, signal = binarise(frame, settings.binarise)
-    return locate(mask, signal, settings.locate)
+    return locate_image(frame, settings.binarise, settings.locate, row_spans)
 
 
 @dataclass

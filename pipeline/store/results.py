@@ -107,7 +107,7 @@ class SliceResults:
 
 @dataclass(frozen=True)
 class Closures:
-    """``/closures``: the closure fits of a drum run (issue 3) or a closure table (``drumflow fit``).
+    """``/closures``: the closure fits of a drum run or a closure table (``drumflow fit``).
 
     Any attribute may be absent from one kind of file (None here); ``attrs`` has all of them.
     ``profile`` holds the datasets along the layer (x_mm, q_mm2_per_s, R_a_mm, R_b_mm,

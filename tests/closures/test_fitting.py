@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 
 from closures.fitting import (G_MM_PER_S2, block_bootstrap_indices, block_length, constant_slope_range,
-                              cumulative_simpson,
                               fit_drum, fit_F1F2, fit_mu_eta, fit_scenarios, flow_rate_exact,
                               flow_rate_integrated, force_per_rho, rpm_to_rad_s,
-                              slice_closure_check, write_closures)
+                              slice_closure_check)
 from closures.geometry import curvilinear
-from pipeline.errors import InputError
+from closures.exceptions import ClosureError
+from pipeline.store.drum_output import write_closures
 
 _spec = importlib.util.spec_from_file_location("closures_exact_profiles", Path(__file__).with_name("test_geometry.py"))
 exact = sys.modules.setdefault(_spec.name, importlib.util.module_from_spec(_spec))
@@ -86,24 +86,19 @@ def test_integrated_eq6_is_fourth_order_and_mirror_invariant(curved_a):
     assert np.all(order > 3.5), order
 
 
-def test_cumulative_simpson_is_scipys_on_unequal_intervals():
-    from scipy.integrate import cumulative_simpson as scipy_cumulative_simpson
-
+def test_flow_rate_integrated_is_exact_on_parabolas():
+    """Simpson's rule on unequal intervals integrates w = X (theta = 0) with X = x^2 exactly."""
     rng = np.random.default_rng(5)
-    for n in (2, 3, 4, 5, 10, 11, 200):
-        x = np.sort(rng.uniform(0.0, 3.0, n))
-        y = np.sin(3 * x) + x ** 2
-        np.testing.assert_allclose(cumulative_simpson(y, x), scipy_cumulative_simpson(y, x=x, initial=0.0),
-                                   rtol=1e-13, atol=1e-13)
     x = np.sort(rng.uniform(0.0, 2.0, 9))
-    np.testing.assert_allclose(cumulative_simpson(x ** 2, x), x ** 3 / 3 - x[0] ** 3 / 3, atol=1e-13)  # exact on parabolas
+    q = flow_rate_integrated(x, x ** 2, np.zeros_like(x), np.zeros_like(x), 1.0)
+    np.testing.assert_allclose(q, x ** 3 / 3 - x[0] ** 3 / 3, atol=1e-13)
 
 
 def test_flow_rate_bad_input():
     x = np.linspace(0, 1, 5)
-    with pytest.raises(InputError, match="Omega = 0"):
+    with pytest.raises(ClosureError, match="Omega = 0"):
         flow_rate_exact(x, x, 0.0, L)
-    with pytest.raises(InputError, match="increasing"):
+    with pytest.raises(ClosureError, match="increasing"):
         flow_rate_integrated(x[::-1], x, x, x, 1.0)
 
 
@@ -186,7 +181,7 @@ def test_a_stated_systematic_tilt_makes_a_wrong_choice_undecided():
     R_wide = np.sqrt(q / (14.0 * np.sqrt(np.sin(wide)))) + rng.normal(0, 0.2, x.size)
     clean = fit_scenarios(x, R_wide, wide, q, np.ones(x.size, bool), R_sys_mm=0.3, n_boot=N_BOOT)
     assert clean.best == "b"  # a stated error still lets a strongly varying slope decide
-    with pytest.raises(InputError, match="R_sys_mm"):
+    with pytest.raises(ClosureError, match="R_sys_mm"):
         fit_scenarios(x, R, theta, q, np.ones(x.size, bool), R_sys_mm=-1.0, n_boot=N_BOOT)
 
 
@@ -225,7 +220,7 @@ def test_zero_lag_check_undoes_a_verdict_made_by_the_lag():
 
 def test_scenario_fit_refuses_an_empty_layer():
     x = np.linspace(0, 1, 20)
-    with pytest.raises(InputError, match="no layer"):
+    with pytest.raises(ClosureError, match="no layer"):
         fit_scenarios(x, np.full(20, np.nan), x, x, np.zeros(20, bool))
 
 
@@ -355,7 +350,7 @@ def test_slice_check_intervals_cover_the_truth():
 
 
 def test_slice_check_bad_input():
-    with pytest.raises(InputError, match="layers"):
+    with pytest.raises(ClosureError, match="layers"):
         slice_closure_check([-30.0, 5.0], [1.0, 1.0], [1.0, 1.0], [3, 3], GD, 20.0)
 
 
@@ -437,21 +432,21 @@ def test_zero_lag_profile_carries_its_stated_systematic_error(curv_a):
 
 
 def test_fit_drum_bad_input(curv_a):
-    with pytest.raises(InputError, match="Omega = 0"):
+    with pytest.raises(ClosureError, match="Omega = 0"):
         fit_drum(curv_a, 0.0, L, GD)
-    with pytest.raises(InputError, match="other sign"):
+    with pytest.raises(ClosureError, match="other sign"):
         fit_drum(curv_a, -6.0, L, GD)
-    with pytest.raises(InputError, match="gamma_dot"):
+    with pytest.raises(ClosureError, match="gamma_dot"):
         fit_drum(curv_a, 6.0, L, 0.0)
 
 
 def test_closures_recovered_from_the_forward_models_steady_drum():
     """Cross-check with closures.steady_drum (the other helper's forward model): its interface and
     free surface, fed to appendix C and the fits, give back its p, mu and eta."""
-    from closures.models import make_model
+    from closures.models import Bonamy
     from closures.steady_drum import solve_steady_drum
 
-    model = make_model("bonamy", {"p_per_s": 14.0, "mu": MU, "eta_per_m": 10.0, "gamma_dot_per_s": GD})
+    model = Bonamy(p_per_s=14.0, mu=MU, eta_per_m=10.0, gamma_dot_per_s=GD)
     sd = solve_steady_drum(model, 6.0, 2 * L, 0.5, 1501)
     c = curvilinear(sd.X_mm, sd.H_mm, sd.S_mm, radius_mm=L)
     inner = np.abs(c.x_mm - sd.x_mm[-1] / 2) < 0.9 * sd.x_mm[-1] / 2

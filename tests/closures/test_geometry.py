@@ -25,8 +25,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from closures.geometry import (UniformCubicSpline, bisect_roots, cubic_design_matrix, curvilinear, foot_points,
-                               smooth_profile, write_curvilinear)
-from pipeline.errors import InputError
+                               smooth_profile)
+from closures.exceptions import ClosureError
+from pipeline.store.drum_output import write_curvilinear
 
 G = 9810.0  # mm/s^2
 L = 225.0  # drum radius (mm)
@@ -330,19 +331,19 @@ def test_foot_points_lie_on_the_normal_and_on_the_surface():
 
 def test_bad_input_is_refused(chord):
     X, H, S = chord.X_mm, chord.H_mm, chord.S_mm
-    with pytest.raises(InputError, match="one length"):
+    with pytest.raises(ClosureError, match="one length"):
         curvilinear(X, H[:-1], S, radius_mm=L)
-    with pytest.raises(InputError, match="monotone"):
+    with pytest.raises(ClosureError, match="monotone"):
         curvilinear(np.r_[X[:10], X[5]], H[:11], S[:11], radius_mm=L)
-    with pytest.raises(InputError, match="no layer"):
+    with pytest.raises(ClosureError, match="no layer"):
         curvilinear(X, np.full_like(H, np.nan), S, radius_mm=L)
-    with pytest.raises(InputError, match="Omega = 0"):
+    with pytest.raises(ClosureError, match="Omega = 0"):
         curvilinear(X, H, S, radius_mm=L, omega_sign=0)
-    with pytest.raises(InputError, match="omega_rpm"):  # rises to the right: not for Omega < 0
+    with pytest.raises(ClosureError, match="omega_rpm"):  # rises to the right: not for Omega < 0
         curvilinear(X, H, S, radius_mm=L, omega_sign=-1)
-    with pytest.raises(InputError, match="x0"):
+    with pytest.raises(ClosureError, match="x0"):
         curvilinear(X, H, S, radius_mm=L, x0=1000.0)
-    with pytest.raises(InputError, match="smoothing"):
+    with pytest.raises(ClosureError, match="smoothing"):
         curvilinear(X, H, S, radius_mm=L, smoothing="lots")
 
 

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from closures.models import (G_MM_PER_S2, MODELS, loop_kernel, make_model)
+from closures.exceptions import ClosureError
+from closures.models import G_MM_PER_S2, MODELS, Bonamy, Taberlet, loop_kernel
+from pipeline.config.closure import make_model
 from pipeline.errors import ConfigError
 
 DEG = math.pi / 180
@@ -49,6 +51,24 @@ def test_make_model_defaults_and_p():
 def test_make_model_refuses_bad_keys(name, table, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         make_model(name, table)
+
+
+@pytest.mark.parametrize("cls, kw, key", [
+    (Bonamy, {"mu": -0.1}, "closure.mu"),
+    (Bonamy, {"gamma_dot_per_s": 0.0}, "closure.gamma_dot_per_s"),
+    (Bonamy, {"eta_per_m": math.nan}, "closure.eta_per_m"),
+    (Bonamy, {"theta_d_deg": math.inf}, "closure.theta_d_deg"),
+    (Bonamy, {"p_per_s": -1.0}, "closure.p_per_s"),
+    (Taberlet, {"gap_mm": -7.0}, "closure.gap_mm"),
+])
+def test_models_built_in_python_refuse_bad_values(cls, kw, key):
+    with pytest.raises(ClosureError, match=key.replace(".", r"\.")):
+        cls(**kw)
+
+
+def test_make_model_refuses_nan():
+    with pytest.raises(ConfigError, match=r"closure\.mu = nan"):
+        make_model("bonamy", {"mu": math.nan})
 
 
 @pytest.mark.parametrize("name", sorted(MODELS))

@@ -10,7 +10,9 @@ from scipy.optimize import nnls
 from scipy.spatial import cKDTree
 
 from closures import porthole as ph
+from closures.exceptions import ClosureError
 from pipeline.errors import InputError
+from pipeline.store.porthole_curve import read_curve, write_curve
 
 D, E = 3.0, 7.0  # the paper's beads and gap (mm)
 
@@ -113,7 +115,7 @@ def test_unconfined_core_matches_visscher_bolsterli():
                                 dict(d_mm=3.0, gap_mm=7.0, width_mm=20.0), dict(d_mm=3.0, gap_mm=7.0, height_mm=1.0)])
 def test_packing_refuses_impossible_cells(kw):
     args = dict(width_mm=60.0, height_mm=30.0) | kw
-    with pytest.raises(InputError):
+    with pytest.raises(ClosureError):
         ph.simulate_packing(seed=0, **args)
 
 
@@ -155,9 +157,9 @@ def test_visibility_wraps_across_a_periodic_cell():
 
 
 def test_visible_refuses_centres_outside_the_gap():
-    with pytest.raises(InputError):
+    with pytest.raises(ClosureError):
         ph.visible(np.array([[0.0, 1.0, 0.0]]), D, E)
-    with pytest.raises(InputError):
+    with pytest.raises(ClosureError):
         ph.visible(np.zeros((3, 2)), D, E)
 
 
@@ -243,7 +245,7 @@ def test_fit_k_is_the_least_squares_slope_and_widens_with_scatter():
 
 
 def test_fit_k_refuses_a_range_without_points():
-    with pytest.raises(InputError, match="0.8"):
+    with pytest.raises(ClosureError, match="0.8"):
         ph.fit_k(synthetic_curve([1.6] * 4), 0.8, 0.9)
 
 
@@ -256,7 +258,7 @@ def test_k_of_rho_view_interpolates_through_one_at_zero():
     assert ph.k_of_rho_view(0.9, cv) == pytest.approx(1.5)  # held at the densest point
     out = ph.k_of_rho_view(np.array([np.nan, 0.1]), cv)
     assert np.isnan(out[0]) and out[1] == pytest.approx(1.1)
-    with pytest.raises(InputError):
+    with pytest.raises(ClosureError):
         ph.k_of_rho_view(-0.1, cv)
 
 
@@ -270,8 +272,8 @@ def test_k_of_rho_view_corrects_a_measured_fraction(paper_curve):
 def test_curve_survives_an_hdf5_round_trip(tmp_path, paper_curve):
     path = tmp_path / "k.h5"
     with h5py.File(path, "w") as f:
-        k, ci = ph.write_curve(f.create_group("porthole"), paper_curve, (0.45, 0.57))
-    back = ph.read_curve(path)
+        k, ci = write_curve(f.create_group("porthole"), paper_curve, (0.45, 0.57))
+    back = read_curve(path)
     for name in ("rho_real", "rho_view", "k", "k_ci95"):
         np.testing.assert_array_equal(getattr(back, name), getattr(paper_curve, name))
     assert (back.method, back.d_mm, back.gap_mm) == ("removal", D, E)
@@ -279,5 +281,5 @@ def test_curve_survives_an_hdf5_round_trip(tmp_path, paper_curve):
         assert f["porthole"].attrs["k"] == k and f["porthole"].attrs["k_ci95"] == ci
         assert all(f["porthole"][n].attrs["units"] == "1" for n in ("rho_real", "rho_view", "k", "k_ci95"))
     with pytest.raises(InputError):
-        ph.read_curve(tmp_path / "missing.h5")
+        read_curve(tmp_path / "missing.h5")
     assert math.isfinite(k)

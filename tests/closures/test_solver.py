@@ -1,16 +1,23 @@
 """The dynamic solver against exact solutions (tanh and tan laws, a manufactured smooth solution, a
-Rankine-Hugoniot front), conservation, the periodic boundary, and the stress cases of issue 4."""
+Rankine-Hugoniot front), conservation, the periodic boundary, and the stress cases (a CFL above the limit, fronts, steps)."""
 import math
 
 import numpy as np
 import pytest
 
-from closures.models import MODELS, make_model
+from closures.models import MODELS
 from closures.solver import (Controller, Grid, Manufactured, Problem, Scheme, Solver, SolverError, State,
                              gaussian_bump, local_slope_deg, run)
-from pipeline.errors import ConfigError
+from closures.exceptions import ClosureError
+
+
+def make_model(name, table=None):
+    """A closure model built directly in Python (the ``[closure]`` TOML path is tested in test_models)."""
+    return MODELS[name](**{k: v for k, v in (table or {}).items() if k != "model"})
 
 DEG = math.pi / 180
+
+
 BONAMY = make_model("bonamy", {})
 
 
@@ -133,11 +140,11 @@ def test_heap_reaches_the_steady_outflow():
 
 
 def test_cfl_beyond_the_scheme_is_refused():
-    with pytest.raises(ConfigError, match=r"solver\.cfl"):
+    with pytest.raises(ClosureError, match=r"solver\.cfl"):
         Scheme(order=2, cfl=0.55)
-    with pytest.raises(ConfigError, match=r"solver\.cfl"):
+    with pytest.raises(ClosureError, match=r"solver\.cfl"):
         Scheme(order=1, cfl=1.05)
-    with pytest.raises(ConfigError, match=r"solver\.cfl"):
+    with pytest.raises(ClosureError, match=r"solver\.cfl"):
         Scheme(order=2, cfl=0.0)
     Scheme(order=1, cfl=0.9)
     Scheme(order=2, cfl=0.5)
@@ -241,13 +248,13 @@ def test_failures_are_loud():
         run(BONAMY, g, Problem("plane", 30.0), bad, 0.1)
     neg = uniform(10, 2.0)
     neg.R_mm[3] = -1.0
-    with pytest.raises(ConfigError, match="negative"):
+    with pytest.raises(ClosureError, match="negative"):
         run(BONAMY, g, Problem("plane", 30.0), neg, 0.1)
     with pytest.raises(SolverError, match="max_steps"):
         run(BONAMY, g, Problem("plane", 30.0), uniform(10, 5.0), 10.0, max_steps=50)
-    with pytest.raises(ConfigError, match=r"solver\.t_end_s"):
+    with pytest.raises(ClosureError, match=r"solver\.t_end_s"):
         run(BONAMY, g, Problem("plane", 30.0), uniform(10, 5.0), 0.0)
-    with pytest.raises(ConfigError, match=r"solver\.problem"):
+    with pytest.raises(ClosureError, match=r"solver\.problem"):
         Problem("bowl", 30.0)
-    with pytest.raises(ConfigError, match=r"solver\.length_mm"):
+    with pytest.raises(ClosureError, match=r"solver\.length_mm"):
         Grid(-1.0, 10)

@@ -5,10 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from closures.models import G_MM_PER_S2, make_model
+from closures.models import G_MM_PER_S2, MODELS
 from closures.steady_drum import (CataractingError, evaluate_interface, mass_balance_flux, slope_law,
                                   solve_steady_drum)
-from pipeline.errors import ConfigError
+from closures.exceptions import ClosureError
+
+
+def make_model(name, table=None):
+    """A closure model built directly in Python (the ``[closure]`` TOML path is tested in test_models)."""
+    return MODELS[name](**{k: v for k, v in (table or {}).items() if k != "model"})
 
 MU = math.tan(math.radians(23.5))
 L = 225.0
@@ -167,5 +172,5 @@ def test_bcre_has_no_steady_drum():
     ({"omega_rpm": 1.0, "n_points": 5}, "drum.n_points"), ({"omega_rpm": 1.0, "coupling": "magic"}, "drum.coupling"),
 ])
 def test_bad_arguments(kw, key):
-    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+    with pytest.raises(ClosureError, match=key.replace(".", r"\.")):
         solve_steady_drum(paper(), **kw)

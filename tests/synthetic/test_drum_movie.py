@@ -9,7 +9,7 @@ import h5py
 import numpy as np
 import pytest
 
-from pipeline.errors import ConfigError, InputError
+from synthetic.movie import RenderError
 from pipeline.config.scene import load_scene, scene_views
 from synthetic.drum_movie import RPM, DrumBeads, DrumRender, LayerFlow, bead_looks, bed_lattice, interface_height_fn, model_truth, render
 
@@ -164,11 +164,11 @@ def test_both_halves_write_two_views(tmp_path):
 def test_render_refuses_bad_input(tmp_path):
     doc = drum_doc(n_frames=2)
     del doc["drum"]["omega_rpm"]
-    with pytest.raises(ConfigError, match="omega_rpm"):
+    with pytest.raises(RenderError, match="omega_rpm"):
         render(doc, tmp_path / "a")
-    with pytest.raises(ConfigError, match="render.scenario"):
+    with pytest.raises(RenderError, match="render.scenario"):
         render(drum_doc(scenario="c"), tmp_path / "b")
     render(drum_doc(n_frames=2, width_px=64, height_px=48), tmp_path / "c")
-    with pytest.raises(InputError, match="frames exist"):
+    with pytest.raises(RenderError, match="frames exist"):
         render(drum_doc(n_frames=2, width_px=64, height_px=48), tmp_path / "c")
     render(drum_doc(n_frames=2, width_px=64, height_px=48), tmp_path / "c", force=True)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 import tomllib
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.errors import InputError
+from synthetic.movie import RenderError
 from synthetic import independent as ind
 
 D, GAP = 3.0, 7.0
@@ -314,12 +315,12 @@ def test_visibility_is_the_porthole_rule():
 
 
 def test_bad_slice_arguments_are_input_errors(tmp_path):
-    with pytest.raises(InputError, match="flow_direction"):
+    with pytest.raises(RenderError, match="flow_direction"):
         ind.render_independent_slice(tmp_path / "x", flow_direction=0)
-    with pytest.raises(InputError, match="theta_deg"):
+    with pytest.raises(RenderError, match="theta_deg"):
         ind.render_independent_slice(tmp_path / "x", theta_deg=95.0)
     out = ind.render_independent_slice(tmp_path / "y", width_px=40, height_px=30, n_frames=2, centre_z_mm=-8.0)
-    with pytest.raises(InputError, match="already holds"):
+    with pytest.raises(RenderError, match="already holds"):
         ind.render_independent_slice(out, width_px=40, height_px=30, n_frames=2, centre_z_mm=-8.0)
     ind.render_independent_slice(out, width_px=40, height_px=30, n_frames=2, centre_z_mm=-8.0, force=True)
     assert len(list((out / "frames").glob("*.png"))) == 2
@@ -481,11 +482,11 @@ def test_drum_is_deterministic_and_mirrors_for_negative_omega(tmp_path, drum_mov
 
 
 def test_bad_drum_arguments_are_input_errors(tmp_path):
-    with pytest.raises(InputError, match="omega_rpm"):
+    with pytest.raises(RenderError, match="omega_rpm"):
         ind.render_independent_drum(tmp_path / "x", omega_rpm=0.0)
-    with pytest.raises(InputError, match="scenario"):
+    with pytest.raises(RenderError, match="scenario"):
         ind.render_independent_drum(tmp_path / "x", scenario="c")
-    with pytest.raises(InputError, match="half"):
+    with pytest.raises(RenderError, match="half"):
         ind.render_independent_drum(tmp_path / "x", half="top")
 
 
@@ -695,11 +696,11 @@ def test_arc_movie_contract_and_motion(arc_movie):
 
 
 def test_bad_arc_arguments_are_input_errors(tmp_path):
-    with pytest.raises(InputError, match="interface"):
+    with pytest.raises(RenderError, match="interface"):
         ind.render_independent_drum(tmp_path / "x", interface="bent")
-    with pytest.raises(InputError, match="arc_radius_mm"):
+    with pytest.raises(RenderError, match="arc_radius_mm"):
         ind.render_independent_drum(tmp_path / "x", interface="arc", arc_radius_mm=100.0)
-    with pytest.raises(InputError, match="arc_radius_mm"):
+    with pytest.raises(RenderError, match="arc_radius_mm"):
         ind.render_independent_drum(tmp_path / "x", interface="arc", arc_radius_mm=230.0, theta_deg=20.0)
     assert not (tmp_path / "x").exists()
 
@@ -714,16 +715,13 @@ def test_slice_score_of_a_perfect_run_with_known_noise(slice_movie, tmp_path):
     seen = beads[beads["visible"] == 1]
     noise = 0.02 / math.sqrt(2)  # per axis: 0.02 px RMS in distance
     z = np.arange(-40.5, 0, 3.0)
-    with h5py.File(tmp_path / "run.h5", "w") as run:
-        for name in ("x_px", "y_px"):
-            run[f"features/{name}"] = seen[name].to_numpy() + noise * rng.standard_normal(len(seen))
-        run["features/frame"] = seen["frame"].to_numpy()
-        g = run.create_group("slice")
-        g.attrs.update(dict(theta_deg=35.1, flow_direction=1, gamma_dot_per_s=34.34, R_mm=12.5,
-                            lambda_creep_mm=7.6 * 1.2))
-        g["profile/z_mm"] = z
-        g["profile/vx_mm_per_s"] = ind.slice_velocity_mm_per_s(z, **LAW) + 5.0
-    score = ind.score_slice_run(tmp_path / "run.h5", slice_movie / "truth.h5")
+    # a run as pipeline.load_results reads it: features, the slice's attributes and profile
+    features = pd.DataFrame({name: seen[name].to_numpy() + noise * rng.standard_normal(len(seen))
+                             for name in ("x_px", "y_px")}).assign(frame=seen["frame"].to_numpy())
+    fit = dict(theta_deg=35.1, flow_direction=1, gamma_dot_per_s=34.34, R_mm=12.5, lambda_creep_mm=7.6 * 1.2)
+    profile = pd.DataFrame({"z_mm": z, "vx_mm_per_s": ind.slice_velocity_mm_per_s(z, **LAW) + 5.0})
+    run = SimpleNamespace(features=features, slice=SimpleNamespace(attrs=fit, profile=profile))
+    score = ind.score_slice_run(run, slice_movie / "truth.h5")
     assert score["found"] == 1.0 and score["found_clean"] == 1.0 and score["features_on_hidden"] == 0.0
     assert score["centroid_rms_px"] == pytest.approx(0.02, rel=0.1)
     assert score["theta_error_deg"] == pytest.approx(0.1)
@@ -738,14 +736,11 @@ def test_drum_score_measures_offsets(drum_movie, tmp_path):
     with h5py.File(drum_movie / "truth.h5", "r") as f:
         t = {k: f["truth"][k][:] for k in f["truth"]}
         p_eff = f.attrs["p_eff_per_s"]
-    with h5py.File(tmp_path / "run.h5", "w") as run:
-        run["interfaces/X_mm"] = t["X_mm"]
-        run["interfaces/H_mm"] = t["H_mm"] + 0.5
-        run["interfaces/S_mm"] = t["S_mm"] - 0.25
-        run["interfaces/curvilinear/X_mm"] = t["X_mm"][::4]
-        run["interfaces/curvilinear/R_mm"] = t["R_mm"][::4] * 1.1
-        run.create_group("closures").attrs.update(dict(p_a_per_s=1.05 * p_eff, best="undecided"))
-    score = ind.score_drum_run(tmp_path / "run.h5", drum_movie / "truth.h5")
+    run = SimpleNamespace(
+        interfaces=pd.DataFrame({"X_mm": t["X_mm"], "H_mm": t["H_mm"] + 0.5, "S_mm": t["S_mm"] - 0.25}),
+        curvilinear=pd.DataFrame({"X_mm": t["X_mm"][::4], "R_mm": t["R_mm"][::4] * 1.1}),
+        closures=SimpleNamespace(attrs=dict(p_a_per_s=1.05 * p_eff, best="undecided")))
+    score = ind.score_drum_run(run, drum_movie / "truth.h5")
     assert score["H_offset_mm"] == pytest.approx(0.5) and score["H_rms_mm"] == pytest.approx(0.5)
     assert score["S_offset_mm"] == pytest.approx(-0.25)
     assert score["R_offset_mm"] > 0 and score["H_points"] > 20
@@ -755,14 +750,11 @@ def test_drum_score_measures_offsets(drum_movie, tmp_path):
 def test_drum_score_of_an_arc_expects_the_rendered_scenario(arc_movie, tmp_path):
     with h5py.File(arc_movie / "truth.h5", "r") as f:
         t = {k: f["truth"][k][:] for k in f["truth"]}
-    with h5py.File(tmp_path / "run.h5", "w") as run:
-        run["interfaces/X_mm"] = t["X_mm"]
-        run["interfaces/H_mm"] = t["H_mm"]
-        run["interfaces/S_mm"] = t["S_mm"]
-        run["interfaces/curvilinear/X_mm"] = t["X_mm"]
-        run["interfaces/curvilinear/R_mm"] = t["R_mm"] - 0.3
-        run.create_group("closures").attrs.update(dict(p_a_per_s=9.0, p_b_per_s=13.0 * 0.97, best="undecided"))
-    score = ind.score_drum_run(tmp_path / "run.h5", arc_movie / "truth.h5")
+    run = SimpleNamespace(
+        interfaces=pd.DataFrame({"X_mm": t["X_mm"], "H_mm": t["H_mm"], "S_mm": t["S_mm"]}),
+        curvilinear=pd.DataFrame({"X_mm": t["X_mm"], "R_mm": t["R_mm"] - 0.3}),
+        closures=SimpleNamespace(attrs=dict(p_a_per_s=9.0, p_b_per_s=13.0 * 0.97, best="undecided")))
+    score = ind.score_drum_run(run, arc_movie / "truth.h5")
     assert score["H_rms_mm"] == pytest.approx(0.0, abs=1e-12) and score["R_offset_mm"] == pytest.approx(-0.3)
     assert score["p_b_rel_error"] == pytest.approx(-0.03) and score["p_rel_error"] == pytest.approx(-0.03)
     assert math.isnan(score["p_a_rel_error"])  # no single p_a is true for a varying slope

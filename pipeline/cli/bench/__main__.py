@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from pipeline.cli.bench.pareto import build_kernels, compile_bytecode, format_table, mark_pareto, plot, write_csv
+from pipeline.cli.bench.pareto import compile_bytecode, format_table, mark_pareto, plot, write_csv, warm_kernels
 
 # (module, function) per benchmark; a bench returns rows, or (rows, goal lines)
 BENCHES = {
@@ -23,7 +23,7 @@ BENCHES = {
 def run(quick: bool, out: Path, only: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     compile_bytecode()
-    build_kernels()
+    warm_kernels()
     rows, notes, failed = [], [], []
     for name, (mod, fn) in BENCHES.items():
         if only and name not in only:

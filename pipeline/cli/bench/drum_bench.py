@@ -221,8 +221,8 @@ def bench_stage(out: Path, bursts: int) -> list[dict]:
 def bench_end_to_end(out: Path) -> tuple[list[dict], list[str]]:
     """``drumflow run`` on a drum scene (a fresh process, the best of two) against decoding its PNG
     files on one core, and the run's fixed start-up (the same run on the movie's first 60 frames,
-    two bursts): the issue's speed goal, read strictly (the run within 1.5x of decoding) and as the
-    issue defines end-to-end runs for the slice stage (plus at most one second of start-up)."""
+    two bursts): the speed goal, read strictly (the run within 1.5x of decoding) and as end-to-end
+    runs of the slice stage are judged (plus at most one second of start-up)."""
     import shutil
 
     files = sorted((out / "frames").glob("*.png"))
@@ -248,7 +248,7 @@ def bench_end_to_end(out: Path) -> tuple[list[dict], list[str]]:
 
 
 def goals(rows: list[dict]) -> list[str]:
-    """The issue's acceptance figures, checked on the rows of the stage runs."""
+    """The acceptance figures, checked on the rows of the stage runs."""
     out = []
     for r in rows:
         name = r["error_name"]

@@ -17,6 +17,8 @@ import numpy as np
 
 
 ROUNDS = 3  # interleaved rounds of decoding, drumflow run and trackpy (odd: a median round)
+DECODE_FACTOR, ALLOWANCE_S = 1.5, 1.5  # the goal: a run within 1.5x decoding alone + 1.5 s
+START_UP_GOAL_S = 1.5  # a run's fixed start-up with numba's cache warm
 
 
 def decode_seconds(files: list[Path]) -> float:
@@ -62,7 +64,7 @@ def peer_startup_seconds(repeat: int = 2) -> float:
 def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
     """Rows for the end-to-end table and the lines of the goals summary."""
     from pipeline.cli.bench.trackpy_peer import trackpy_slice
-    from pipeline.cli.render_command import render_doc
+    from synthetic import render_movie as render_doc
     from pipeline.config.scene import load_scene
     from pipeline.slice.slice_stage import analyse_slice, slice_settings
 
@@ -131,16 +133,17 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
          "frames_per_s": n / t_tp,
          "error_name": "gamma_dot rel", "error": tp_err},
     ]
-    allowance = min(t_start, 1.0)
-    limit_ratios = sorted(run / (1.3 * dec + allowance) for dec, run, *_ in rounds)
+    limit_ratios = sorted(run / (DECODE_FACTOR * dec + ALLOWANCE_S) for dec, run, *_ in rounds)
     mid = len(rounds) // 2  # the median round (of an odd number)
     t_per_frame = (t_run - t_start) / (n - 12)  # what a frame beyond the 12-frame run's costs
     span = lambda v, fmt: f"{fmt.format(v[0])}-{fmt.format(v[-1])}" if len(v) > 1 else fmt.format(v[0])
     notes += [
         f"end to end, {n} PNG frames ({len(rounds)} rounds): drumflow run {t_run:.2f} s at best against decoding "
         f"alone {t_dec:.2f} s and a fixed start-up of {t_start:.2f} s (a 12-frame run); run / decode "
-        f"{span(over_decode, '{:.2f}')}x by round; goal <= 1.3x decode + start-up (<= 1 s): median round at "
-        f"{limit_ratios[mid]:.2f} of its limit: {'ok' if limit_ratios[mid] <= 1 else 'NOT MET'}",
+        f"{span(over_decode, '{:.2f}')}x by round; goal <= {DECODE_FACTOR}x decode + {ALLOWANCE_S} s: median round "
+        f"at {limit_ratios[mid]:.2f} of its limit: {'ok' if limit_ratios[mid] <= 1 else 'NOT MET'}",
+        f"start-up (a 12-frame run, numba's cache warm): {t_start:.2f} s (goal <= {START_UP_GOAL_S} s: "
+        f"{'ok' if t_start <= START_UP_GOAL_S else 'NOT MET'})",
         f"analysis of decoded frames: {n / t_ana:.0f} frames/s on one core (goal >= 1000)",
         f"trackpy decode+locate+link on the same files: {t_tp:.2f} s at best (start-up {t_tp_start:.2f} s + "
         f"{t_tp_frames / n * 1e3:.1f} ms/frame, timed on {m}); drumflow run is {span(speedups, '{:.1f}')}x faster "

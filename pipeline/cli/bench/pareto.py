@@ -13,11 +13,9 @@ PACKAGES = ("pipeline", "closures", "synthetic", "pipeline.cli.bench")
 
 def compile_bytecode() -> None:
     """Write the bytecode caches (``__pycache__/*.pyc``) of drumflow's packages before anything is
-    timed, as ``pip install`` does for a regular install and as Python does on a module's first
-    import, unless ``PYTHONDONTWRITEBYTECODE`` is set (it is, on the machine these figures are
-    measured on): every timed run then loads its modules from bytecode, as a user's second run does
-    and as the peers' installed packages always do, instead of compiling ~100 modules (~0.05-0.1 s
-    of each run's start-up).  ``compileall`` writes them whatever that variable says."""
+    timed, as ``pip install`` does for a regular install: every timed run then loads its modules from
+    bytecode, as a user's second run does and as the peers' installed packages do, even where
+    ``PYTHONDONTWRITEBYTECODE`` is set (``compileall`` writes them whatever that variable says)."""
     import compileall
     import importlib
 
@@ -26,17 +24,12 @@ def compile_bytecode() -> None:
             compileall.compile_dir(folder, quiet=2)
 
 
-KERNEL_MODULES = ("pipeline.drum.drum_kernels", "pipeline.slice.locate_kernels", "pipeline.slice.link_kernels")
+def warm_kernels() -> None:
+    """Compile drumflow's numba kernels into numba's on-disk cache before anything is timed (a no-op
+    beyond loading them where the cache is warm), so that no timed run includes a first compilation."""
+    from pipeline.run.scene_runner import warm_up
 
-
-def build_kernels() -> None:
-    """Build (once per machine) and load drumflow's ahead-of-time kernels before anything is timed
-    (:func:`pipeline.aot.load`), so that no timed run includes their first compilation, as none
-    includes numba's own."""
-    from pipeline.aot import load
-
-    for name in KERNEL_MODULES:
-        load(name)
+    warm_up({"slice", "drum"})
 
 
 def mark_pareto(rows: list[dict]) -> list[dict]:

@@ -1,8 +1,8 @@
-"""Run time against error for the elementary-slice analysis (issue 5), beside trackpy on the same frames.
+"""Run time against error for the elementary-slice analysis, beside trackpy on the same frames.
 
 ``python -m pipeline.cli.bench.slice_bench [--quick]`` prints the table; :func:`bench_slice` returns its rows for
 ``drumflow bench`` / ``python -m pipeline.cli.bench``.  A synthetic slice movie (480 x 234 px, ~400 beads,
-the issue-2 parameters: theta 35 deg, gamma_dot 34 1/s, R 12 mm) is rendered once, decoded frames
+the default parameters: theta 35 deg, gamma_dot 34 1/s, R 12 mm) is rendered once, decoded frames
 are kept in memory, and every setting is timed on the same frames:
 
 * ``slice-loc``: the centroid estimator (binary, grey, the Gaussian window through
@@ -277,7 +277,7 @@ def analysis_variants(frames: list[np.ndarray], settings) -> dict[str, Callable]
 
 def bench_analysis(movies: list[list[np.ndarray]], settings, repeat: int) -> list[dict]:
     """The whole analysis per setting, on every movie: mean CPU time per movie, mean |error|."""
-    from pipeline.errors import InputError
+    from pipeline.errors import USER_ERRORS
 
     keys = ("theta_deg", "gamma_dot_rel", "R_mm", "lambda_rel")
     times: dict[str, list[float]] = {}
@@ -289,7 +289,7 @@ def bench_analysis(movies: list[list[np.ndarray]], settings, repeat: int) -> lis
             try:
                 t, w, res = cpu(fn, reps)
                 e = slice_errors(res)
-            except (InputError, RuntimeError) as exc:  # too few frames for this setting (quick movies)
+            except (*USER_ERRORS, RuntimeError) as exc:  # too few frames for this setting (quick movies)
                 t, w, e = math.nan, math.nan, {k: math.nan for k in keys}
                 print(f"slice bench: {name}: {exc}", file=sys.stderr)
             times.setdefault(name, []).append(t)
@@ -370,7 +370,7 @@ def bench_slice(quick: bool) -> list[dict]:
 
 
 def slice_goals(rows: list[dict]) -> list[str]:
-    """One-line summaries of the issue's slice goals from the rows."""
+    """One-line summaries of the slice speed goals from the rows."""
     get = lambda stage, setting, err=None: next(r for r in rows if r["stage"] == stage and r["setting"].startswith(setting)
                                                  and (err is None or r["error_name"] == err))
     whole = get("slice-time", "after: analyse_slice")

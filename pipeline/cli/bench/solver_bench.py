@@ -1,4 +1,4 @@
-"""Benchmarks of the Saint-Venant solver and the steady drum (issue 4).
+"""Benchmarks of the Saint-Venant solver and the steady drum.
 
 ``bench_solver(quick)`` returns rows ``{"stage", "setting", "seconds", "error_name", "error",
 "default"}``:
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from closures.models import make_model
+from pipeline.config.closure import make_model
 from closures.solver import (CFL_LIMIT, LIMITERS, Grid, Manufactured, Problem, Scheme, Solver,
                              SolverError, State, advance_kernel, gaussian_bump, new_stats, run)
 from closures.steady_drum import solve_steady_drum

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.cli.main import main
-from pipeline.cli.render_command import render_doc
+from synthetic import render_movie as render_doc
 
 DOC = {"scene": {"kind": "slice", "frames": "frames", "fps": 1000.0, "pixel_size_mm": 0.227},
        "beads": {"diameter_mm": 3.0}, "drum": {"gap_mm": 7.0},
@@ -118,14 +118,18 @@ def test_only_the_command_run_is_imported_and_help_lists_every_command():
     assert proc.stdout.strip() == "['pipeline.cli.main', 'pipeline.cli.run_command']"
 
 
-def test_a_run_process_ends_at_once_with_its_output_complete(movie, tmp_path):
-    """``run`` ends its process without the interpreter's teardown: stdout, the log and the file
-    must all be complete and the status kept."""
-    out = tmp_path / "fast.h5"
+def test_a_run_process_and_main_with_argv_behave_alike(movie, tmp_path, capsys):
+    """The process's own command line and ``main([...])`` take the same path: the same output, file
+    and status, and a normal exit (nothing the process set up at start or skipped at its end)."""
+    out = tmp_path / "process.h5"
     cmd = [sys.executable, "-m", "pipeline.cli.main", "run", str(movie), "--out", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0 and proc.stdout.rstrip().endswith(f"written {out}") and "gamma_dot" in proc.stdout
-    with h5py.File(out) as f:
-        assert f.attrs["products"].endswith("frames") and len(f["features/x_px"]) > 0
+    status, stdout, _ = run_cli(["run", str(movie), "--out", str(tmp_path / "in.h5")], capsys)
+    assert status == 0 and stdout.splitlines()[:4] == proc.stdout.splitlines()[:4]
+    with h5py.File(out) as f, h5py.File(tmp_path / "in.h5") as g:
+        assert f.attrs["products"] == g.attrs["products"] and f.attrs["products"].endswith("frames")
+        np.testing.assert_array_equal(f["features/x_px"][:], g["features/x_px"][:])
     proc = subprocess.run(cmd, capture_output=True, text=True)  # exists: status 2, the message flushed
     assert proc.returncode == 2 and "exists" in proc.stderr
+    assert run_cli(["run", str(movie), "--out", str(out)], capsys)[0] == 2

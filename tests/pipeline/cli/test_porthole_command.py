@@ -1,4 +1,4 @@
-"""Tests of pipeline/commands/porthole.py: ``drumflow porthole``."""
+"""Tests of pipeline/cli/porthole_command.py: ``drumflow porthole``."""
 from __future__ import annotations
 
 import re
@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from closures import porthole as ph
+from pipeline.store.porthole_curve import read_curve
 from pipeline.cli.main import main
 
 
@@ -41,7 +42,7 @@ def test_porthole_prints_the_table_and_writes_the_curve(run_out, capsys):
         assert f.attrs["products"] == "porthole"
         rho_fit_min = float(g.attrs["rho_fit_min"])
     assert rho_fit_min <= 0.5  # the paper's range, or the densest packing if it falls short of 0.5
-    assert ph.fit_k(ph.read_curve(run_out), rho_fit_min, 0.57)[0] == pytest.approx(k, abs=6e-4)
+    assert ph.fit_k(read_curve(run_out), rho_fit_min, 0.57)[0] == pytest.approx(k, abs=6e-4)
 
 
 def test_porthole_refuses_to_overwrite_without_force(run_out, capsys):

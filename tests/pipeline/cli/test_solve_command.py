@@ -1,4 +1,4 @@
-"""``drumflow solve``: the HDF5 layout of issue 4, the default output, --force, --set, bad input."""
+"""``drumflow solve``: its HDF5 layout, the default output, --force, --set, bad input."""
 import math
 from pathlib import Path
 

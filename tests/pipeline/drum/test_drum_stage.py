@@ -211,14 +211,15 @@ def test_lag_bias_model_recovers_a_lag_linear_bias():
     assert fit_lag_bias(dataclasses.replace(prof, H_lag2_mm=None), w, omega, fps)[1].n_columns == 0
 
 
-def test_warm_up_compiles_the_drum_kernels():
-    """``drumflow batch`` warms the kernels in the parent before starting workers side by side: the
-    ahead-of-time module is built (or numba's JIT compiled) and loaded."""
+def test_warm_up_compiles_the_drum_kernels_which_release_the_gil():
+    """``drumflow batch`` warms the kernels in the parent before it starts workers: numba compiles
+    (or loads from its cache) the uint8 kernels the stage calls, which run without the GIL."""
     from pipeline.drum.drum_stage import warm_up
     from pipeline.drum.interfaces import kernels
 
     warm_up()
     k = kernels()
-    assert k.__name__ in ("drum_kernels_aot", "pipeline.drum.drum_kernels")
-    if k.__name__ == "pipeline.drum.drum_kernels":  # the JIT: compiled for the warm-up's arguments
-        assert k.flag_turned_u8.signatures and k.turn_cubic_u8.signatures
+    assert k.__name__ == "pipeline.drum.drum_kernels"
+    for name in ("turn_cubic_u8", "flag_turned_u8", "flag_below", "or_changed_either_u8"):
+        assert getattr(k, name).targetoptions.get("nogil") is True, name
+    assert k.flag_turned_u8.signatures and k.turn_cubic_u8.signatures

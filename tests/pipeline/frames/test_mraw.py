@@ -150,7 +150,7 @@ def test_drumflow_run_on_an_mraw_movie(tmp_path):
     import cv2
 
     from pipeline.run.scene_runner import run_scene
-    from pipeline.cli.render_command import render_doc
+    from synthetic import render_movie as render_doc
     from pipeline.store.results import load_results
     from pipeline.config.scene import load_scene
 
@@ -175,7 +175,7 @@ def test_bare_mraw_takes_its_frame_rate_from_the_file(tmp_path, capsys):
     import h5py
 
     from pipeline.cli.main import main
-    from pipeline.cli.render_command import render_doc
+    from synthetic import render_movie as render_doc
 
     doc = {"scene": {"kind": "slice", "frames": "frames", "fps": 1000.0, "pixel_size_mm": 0.227},
            "beads": {"diameter_mm": 3.0}, "render": {"seed": 4, "n_frames": 25}}

@@ -1,5 +1,4 @@
 """Frame sources: natural sort, bit depths, colour, multipage TIFF, and bad input."""
-import os
 
 import cv2
 import numpy as np
@@ -85,7 +84,7 @@ def test_read_ahead_replays_the_frames_it_keeps_without_decoding_them_again():
 
     src = CountingSource(10)
     ra = ReadAhead(src, ahead=2, workers=1, stream=iter([src.get_frame(i) for i in range(10)]), replay=4)
-    src.decoded.clear()  # the stream above stands for frames decoded elsewhere (a forked decoder)
+    src.decoded.clear()  # the stream above stands for frames decoded elsewhere (started early)
     assert [int(ra.get_frame(i)[0, 0]) for i in range(6)] == list(range(6))
     assert [int(ra.get_frame(i)[0, 0]) for i in (2, 3, 4, 5)] == [2, 3, 4, 5]  # the last 4: kept
     assert src.decoded == []
@@ -177,105 +176,33 @@ def png_directory(folder, n, shape=(6, 7)):
     return open_frames(folder)
 
 
-def test_forked_decoder_serves_every_frame_in_order_through_few_slots(tmp_path):
-    from pipeline.frames.readahead import ForkedDecoder
-
-    src = png_directory(tmp_path, 40)
-    wanted = np.arange(40) % 4 != 3
-    with ForkedDecoder(src, ahead=3) as frames:  # 3 slots reused 13 times each
-        frames.set_wanted(wanted)
-        got = list(frames)
-    assert [None if f is None else int(f[0, 0]) for f in got] == [3 * i if wanted[i] else None for i in range(40)]
-    assert all(f.shape == (6, 7) and f.dtype == np.uint8 and f.flags.writeable for f in got if f is not None)
-
-
-def test_forked_decoder_raises_a_bad_frame_at_that_frame_and_returns_odd_ones_as_read(tmp_path):
-    from pipeline.frames.readahead import ForkedDecoder
+def test_prefetcher_serves_image_files_in_order_and_raises_a_bad_file_at_its_frame(tmp_path):
+    from pipeline.frames.readahead import Prefetcher
 
     src = png_directory(tmp_path, 8)
     cv2.imwrite(str(tmp_path / "f003.png"), np.full((6, 7), 40000, np.uint16))  # another dtype: read as it is
     (tmp_path / "f005.png").write_bytes(b"\x89PNG garbage")
-    frames = ForkedDecoder(src, ahead=2)
-    child = frames._pid
-    try:
+    with Prefetcher(src, ahead=3, workers=2) as frames:
         first = [next(frames) for _ in range(5)]
         assert [int(f[0, 0]) for f in first] == [0, 3, 6, 40000, 12] and first[3].dtype == np.uint16
         with pytest.raises(InputError, match="f005.png.*not a readable image"):
             next(frames)
-    finally:
-        frames.close()
-    with pytest.raises(ChildProcessError):  # the child was stopped and reaped
-        os.waitpid(child, os.WNOHANG)
 
 
-class SlowInTheChild:
-    """An image directory whose reads take 20 ms in a forked child (a busy core): the parent, which
-    reads at once, then decodes frames itself while it waits."""
-
-    def __init__(self, src):
-        self.src, self.parent = src, os.getpid()
-        self.shape, self.dtype = src.shape, src.dtype
-
-    def __len__(self):
-        return len(self.src)
-
-    def name(self, i):
-        return self.src.name(i)
-
-    def get_frame(self, i):
-        if os.getpid() != self.parent:
-            import time
-
-            time.sleep(0.02)
-        return self.src.get_frame(i)
-
-
-def test_the_parent_decodes_frames_itself_while_it_waits_and_serves_all_in_order(tmp_path):
-    from pipeline.frames.readahead import ForkedDecoder
-
-    src = png_directory(tmp_path, 30)
-    got, held = [], 0
-    with ForkedDecoder(SlowInTheChild(src), ahead=30) as frames:
-        for f in frames:
-            got.append(int(f[0, 0]))
-            held = max(held, len(frames._own))
-        taken = int(frames._taken.sum())
-    assert got == [3 * i for i in range(30)]
-    assert taken >= 5  # the parent decoded some frames itself ...
-    assert held <= 15  # ... holding at most half the slots of its own at a time
-
-
-def test_a_bad_frame_the_parent_took_is_raised_in_its_turn(tmp_path):
-    from pipeline.frames.readahead import ForkedDecoder
-
-    src = png_directory(tmp_path, 12)
-    bad = ForkedDecoder.TAKE_MARGIN  # the first frame the parent takes (the child is at frame 0)
-    (tmp_path / f"f{bad:03d}.png").write_bytes(b"\x89PNG garbage")
-    with ForkedDecoder(SlowInTheChild(src), ahead=12) as frames:
-        first = [int(next(frames)[0, 0]) for _ in range(bad)]
-        assert frames._taken[bad] == 1
-        with pytest.raises(InputError, match=f"f{bad:03d}.png.*not a readable image"):
-            next(frames)
-    assert first == [3 * i for i in range(bad)]
-
-
-def test_forked_decoding_is_used_only_where_fork_is_safe(tmp_path):
-    import subprocess
-    import sys
+def test_prefetcher_holds_at_most_ahead_frames_however_long_the_movie():
     import threading
+    import time
 
-    from pipeline.frames.readahead import ForkedDecoder
+    from pipeline.frames.readahead import Prefetcher
 
-    src = png_directory(tmp_path, 3)
-    code = (f"from pipeline.frames.readahead import ForkedDecoder; from pipeline.frames import open_frames; "
-            f"print(ForkedDecoder.usable(open_frames({str(tmp_path)!r})))")
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "True"
-    stop = threading.Event()
-    t = threading.Thread(target=stop.wait)
-    t.start()
-    try:
-        assert not ForkedDecoder.usable(src)  # a thread running: no fork
-    finally:
-        stop.set()
-        t.join()
-    assert not ForkedDecoder.usable(CountingSource(3))  # not a directory of image files
+    src = CountingSource(400)
+    ahead, read, most = 5, 0, 0
+    with Prefetcher(src, ahead=ahead, workers=2) as frames:
+        for k, frame in enumerate(frames):
+            assert int(frame[0, 0]) == k % 256
+            read += 1
+            if k % 50 == 0:
+                time.sleep(0.02)  # a slow consumer: the decoders get ahead as far as they may
+            most = max(most, len(src.decoded) - read)
+    assert read == 400 and most <= ahead
+    assert threading.active_count() < 10  # the decoding threads are not multiplied per frame

@@ -78,8 +78,8 @@ def test_bad_files_name_the_file(tmp_path):
         list(open_frames(cut))
 
 
-def test_other_video_suffixes_are_refused_by_name(tmp_path):
-    mp4 = tmp_path / "movie.mp4"
-    mp4.write_bytes(bytes(64))
-    with pytest.raises(InputError, match=r"movie\.mp4: unsupported frame source .*\.cine.*\.mraw.*\.avi"):
-        open_frames(mp4)
+def test_other_suffixes_are_refused_by_name(tmp_path):
+    other = tmp_path / "movie.xyz"
+    other.write_bytes(bytes(64))
+    with pytest.raises(InputError, match=r"movie\.xyz: unsupported frame source .*\.cine.*\.mraw.*\.avi.*\.mp4"):
+        open_frames(other)

@@ -29,7 +29,7 @@ from matplotlib.image import imread
 
 from pipeline.run.scene_runner import run_scene
 from pipeline.cli.main import main as cli
-from pipeline.cli.render_command import render_doc
+from synthetic import render_movie as render_doc
 from pipeline.config.schema import config_hash, dump_toml
 from pipeline.errors import InputError
 from pipeline.store.writer import atomic_h5, write_root_attrs
@@ -80,7 +80,8 @@ def make_drum(root: Path) -> Path:
 
 def make_porthole(root: Path) -> Path:
     """A porthole output as ``drumflow porthole --bead-diameter 3 --gap 7 --out`` writes it."""
-    from closures.porthole import curve_for, write_curve
+    from closures.porthole import curve_for
+    from pipeline.store.porthole_curve import write_curve
 
     curve = curve_for(3.0, 7.0)
     params = {"porthole": {"bead_diameter_mm": 3.0, "gap_mm": 7.0, "seed": 0, "method": "removal"}}

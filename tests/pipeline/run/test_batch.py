@@ -6,7 +6,7 @@ import pytest
 
 from pipeline.run.campaign import jobs_from, run_batch
 from pipeline.cli.main import main
-from pipeline.cli.render_command import render_doc
+from synthetic import render_movie as render_doc
 from pipeline.errors import ConfigError
 
 DOC = {"scene": {"kind": "slice", "frames": "frames", "fps": 1000.0, "pixel_size_mm": 0.227},
@@ -99,3 +99,52 @@ def test_ctrl_c_stops_cleanly(campaign, tmp_path):
         with h5py.File(path) as f:
             assert "slice" in f and f.attrs["config_hash"]
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
+
+
+def cold_cache_env(tmp_path):
+    """The environment of a process that finds numba's cache empty (a fresh install)."""
+    import os
+
+    return {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+
+
+def assert_no_line_twice(text):
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    assert len(lines) == len(set(lines)), text
+
+
+@pytest.mark.slow
+def test_two_runs_at_once_on_a_cold_numba_cache_both_succeed_and_print_nothing_twice(campaign, tmp_path):
+    """Two processes compiling the same kernels into an empty cache at the same time (numba writes
+    each cache file under a temporary name, then renames it)."""
+    import subprocess
+    import sys
+
+    scene = campaign.parent / "movie" / "scene.toml"
+    env = cold_cache_env(tmp_path)
+    procs = [subprocess.Popen([sys.executable, "-m", "pipeline.cli.main", "run", str(scene), "--out",
+                               str(tmp_path / f"run{k}.h5")], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for k in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, err
+        assert "Traceback" not in err and "warning" not in err.lower()
+        assert_no_line_twice(out + err)
+    assert fitted(tmp_path / "run0.h5")[0] == fitted(tmp_path / "run1.h5")[0]
+    assert list((tmp_path / "numba-cache").rglob("*.nbi"))  # the kernels were cached
+
+
+@pytest.mark.slow
+def test_batch_on_processes_on_a_cold_numba_cache_works_and_prints_nothing_twice(campaign, tmp_path):
+    import subprocess
+    import sys
+
+    camp = tmp_path / "two.toml"
+    camp.write_text(f'[campaign]\ntemplate = "{campaign.parent / "movie" / "scene.toml"}"\n'
+                    '[sweep]\n"track.window" = [8, 10]\n')
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli.main", "batch", str(camp), "--out-dir",
+                           str(tmp_path / "out"), "--workers", "2"], env=cold_cache_env(tmp_path),
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "2 done, 0 skipped, 0 failed" in proc.stdout and "Traceback" not in proc.stderr
+    assert_no_line_twice(proc.stdout + proc.stderr)

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from pipeline.run.campaign import jobs_from, run_batch
-from pipeline.cli.demo_command import TRUE_CLOSURE, campaign_docs
-from pipeline.cli.render_command import render_doc
+from synthetic import TRUE_CLOSURE, campaign_docs
+from synthetic import render_movie as render_doc
 
 
 RPM = (3.0, 6.0)
@@ -60,7 +60,7 @@ def test_sequential_processes_and_dask_agree(campaign, tmp_path):
 
 
 def test_fit_recovers_the_rendered_closure(campaign, tmp_path):
-    from closures.table import closure_table
+    from pipeline.store.closure_table import closure_table
 
     outcomes = run_batch(jobs_from([campaign], tmp_path / "out"))
     table = closure_table([o.out for o in outcomes])

@@ -3,6 +3,7 @@ import pytest
 
 from pipeline.run.scene_runner import run_scene
 from pipeline.config.scene import load_scene
+import pipeline
 from synthetic import independent as ind
 
 
@@ -17,7 +18,7 @@ def slice_score(request, tmp_path_factory):
     root = tmp_path_factory.mktemp("independent")
     movie = ind.render_independent_slice(root / "slice", **SLICE_MOVIES[request.param])
     run_scene(load_scene(movie / "scene.toml"), root / "slice.h5")
-    return ind.score_slice_run(root / "slice.h5", movie / "truth.h5")
+    return ind.score_slice_run(pipeline.load_results(root / "slice.h5"), movie / "truth.h5")
 
 
 def test_slice_on_an_independent_movie(slice_score):

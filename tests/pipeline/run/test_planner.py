@@ -3,7 +3,7 @@ import h5py
 import pytest
 
 from pipeline.run.scene_runner import run_scene
-from pipeline.cli.render_command import render_doc
+from synthetic import render_movie as render_doc
 from pipeline.run.planner import plan
 from pipeline.config.scene import load_scene
 

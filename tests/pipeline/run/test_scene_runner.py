@@ -1,5 +1,5 @@
-"""Running a scene: the run's parallel locate gives exactly the sequential result, and a slice run's
-frames are decoded from the start."""
+"""Running a scene: the run's parallel locate gives exactly the sequential result, a slice run's
+frames are decoded from the start, and the locate kernels release the GIL."""
 import numpy as np
 import pytest
 
@@ -83,61 +83,36 @@ def test_threads_crop_each_window_to_the_window_before_it(frames):
     assert full.y_px.min() < rows / 4 and one[25][2].min() > rows / 4  # the crop did cut the top
 
 
-def python(code: str) -> str:
-    """What a fresh interpreter prints running ``code`` (the start-up is per process)."""
-    import subprocess
-    import sys
+def test_the_locate_kernel_releases_the_gil_while_it_runs():
+    """The run locates frames in LOCATE_THREADS threads and decodes in others: while a kernel runs in
+    one thread, Python code runs in another."""
+    import math
+    import threading
+    import time
 
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    from pipeline.slice.fastlocate import fast_locate, kernels
 
+    for name in ("locate", "frame_signal", "signal_level", "add_centres", "gauss_refine", "disc_refine"):
+        assert getattr(kernels(), name).targetoptions.get("nogil") is True, name
+    settings = slice_settings(scene_from_doc(DOC))
+    rng = np.random.default_rng(0)
+    big = rng.integers(0, 60, (3000, 3000)).astype(np.uint8)
+    fast_locate(big[:64, :64], settings.binarise, settings.locate)  # compiled or loaded: not timed
 
-def test_a_run_starts_with_the_collector_off_and_other_commands_do_not():
-    code = ("import gc, sys; import pipeline.cli.main as cli; seen = []; "
-            "cli.run_command = lambda argv: seen.append(gc.isenabled()) or 0; "
-            "cli.exit_now = lambda status: None; sys.argv = ['drumflow', '{}', 'x']; cli.main(); print(seen)")
-    assert python(code.format("run")) == "[False]"
-    assert python(code.format("render")) == "[True]"
+    def spin(until, done):  # this thread's Python loop, until ``until`` or ``done``
+        n = 0
+        while not done and time.perf_counter() < until:
+            n += 1
+        return n
 
-
-def test_settling_the_start_up_loads_the_kernels_and_turns_the_collector_on():
-    """Only the scene's own kernels and modules: a drum run never imports the slice's (scipy.special),
-    and with its kernels compiled ahead of time neither numba nor scipy."""
-    from pipeline.aot import load
-
-    if not load("pipeline.drum.drum_kernels").__name__.endswith("_aot"):  # built here first if need be
-        pytest.skip("no ahead-of-time build on this machine")
-    out = python("import gc, sys; gc.disable(); from pipeline.run.scene_runner import settle_start_up; "
-                 "settle_start_up('drum'); from pipeline.drum.interfaces import kernels; "
-                 "print(gc.isenabled(), gc.get_freeze_count() > 1000, kernels().__name__, "
-                 "'pipeline.slice.slice_stage' in sys.modules, 'numba' in sys.modules, "
-                 "any(m.startswith('scipy') for m in sys.modules))")
-    assert out == "True True drum_kernels_aot False False False"
-    for module in ("pipeline.slice.locate_kernels", "pipeline.slice.link_kernels"):
-        load(module)
-    out = python("import gc, sys; gc.disable(); from pipeline.run.scene_runner import settle_start_up; "
-                 "settle_start_up('slice'); from pipeline.slice import fastlocate, link; "
-                 "print(fastlocate.kernels().__name__, link.kernels().__name__, 'numba' in sys.modules)")
-    assert out == "locate_kernels_aot link_kernels_aot False"  # a slice run: no numba either
-    assert python("import gc; from pipeline.run.scene_runner import settle_start_up; settle_start_up('drum'); "
-                  "print(gc.get_freeze_count())") == "0"  # the collector was on: nothing to settle
-    out = python("import gc, sys; gc.disable(); from pipeline.run.scene_runner import settle_start_up; "
-                 "settle_start_up(None); print(gc.isenabled(), 'pipeline.slice.slice_stage' in sys.modules, "
-                 "'pipeline.drum.interfaces' in sys.modules)")
-    assert out == "True False False"  # a run reading no frames (an --update of the fits) loads no kernel
-
-
-def test_a_run_beside_a_forked_decoder_locates_in_one_thread(tmp_path):
-    """The child decodes on the other core: a second locating thread would only add CPU."""
-    import cv2
-
-    from pipeline.run.scene_runner import locate_threads_for
-    from pipeline.frames.readahead import ForkedDecoder, Prefetcher
-    from pipeline.frames import open_frames
-
-    for i in range(3):
-        cv2.imwrite(str(tmp_path / f"f{i}.png"), np.full((6, 8), i, np.uint8))
-    with ForkedDecoder(open_frames(tmp_path), ahead=3) as forked:
-        assert locate_threads_for(forked) == 1
-    with Prefetcher(open_frames(tmp_path)) as threads:
-        assert locate_threads_for(threads) == LOCATE_THREADS == 2
-    assert locate_threads_for(None) == 2
+    done = []
+    worker = threading.Thread(target=lambda: done.append(fast_locate(big, settings.binarise, settings.locate)))
+    alone = spin(time.perf_counter() + 0.05, done) / 0.05  # its rate by itself
+    t0 = time.perf_counter()
+    worker.start()
+    n = spin(math.inf, done)
+    took = time.perf_counter() - t0
+    worker.join()
+    assert took > 0.03  # long enough to tell
+    # were the GIL held, this loop would stand still while the kernel runs (it runs at ~1 x alone)
+    assert n > 0.3 * alone * took

@@ -1,4 +1,4 @@
-"""The real-frame check of issue 2: ``drumflow locate --invert --size 11`` agrees with trackpy.
+"""Real frames: ``drumflow locate --invert --size 11`` agrees with trackpy.
 
 tests/data/bulk_water holds 5 real microscope frames (640x424, dark ~11 px particles on a bright,
 noisy background; frames 0-4 of trackpy's bulk_water example).  Done-when: of trackpy's features
@@ -6,7 +6,7 @@ noisy background; frames 0-4 of trackpy's bulk_water example).  Done-when: of tr
 our centres within 0.5 px, on every frame.
 
 Run this file as a script to print the figures per frame:
-``/work/venv/bin/python tests/pipeline/test_real_frames.py [FRAMES_DIR]``.
+``python tests/pipeline/slice/test_real_frames.py [FRAMES_DIR]``.
 """
 from __future__ import annotations
 

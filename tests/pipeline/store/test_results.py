@@ -4,7 +4,7 @@
   independently with h5py), the renderer's truth (theta 35 deg, gamma_dot 34 1/s) and their own
   bookkeeping (one track id per track window, every track point in a window, every feature in a
   frame);
-* drum: issue 3's writer (``write_drum``) on an exact straight chord with its semi-ellipse
+* drum: the drum stage's writer (``write_drum``) on an exact straight chord with its semi-ellipse
   (physics.md: q = (|Omega|/2)(l^2 - s^2), R = sqrt(q/p)) with p = 14 1/s, so the loaded p_a must be 14
   and the loaded R(x) the semi-ellipse;
 * solver: ``drumflow solve`` on a small periodic plane (mass R + H conserved to round-off in the
@@ -23,7 +23,7 @@ import pytest
 import pipeline
 from pipeline.run.scene_runner import run_scene
 from pipeline.cli.main import main as cli
-from pipeline.cli.render_command import render_doc
+from synthetic import render_movie as render_doc
 from pipeline.errors import InputError
 from pipeline.store.writer import atomic_h5, write_root_attrs
 from pipeline.store.results import Closures, Results, SliceResults, load_results
