@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from typing import Any
+from typing import Any, Mapping
 
 __all__ = ["param", "check_params"]
 
@@ -61,6 +61,34 @@ def _numbers(value: Any) -> list:
     return []
 
 
+def range_fault(v: float, meta: Mapping[str, Any]) -> str | None:
+    """What is wrong with number ``v`` against a field's metadata bounds, or None.
+
+    Every number must be finite (NaN and inf pass no bound by comparison, so they are refused
+    first), then within ``min``/``max`` (inclusive) and ``gt``/``lt`` (exclusive).
+
+    Examples
+    --------
+    >>> range_fault(float("nan"), {"gt": 0})
+    'must be a finite number'
+    >>> range_fault(0.0, {"gt": 0})
+    'is out of range (must be > 0)'
+    >>> range_fault(1.0, {"gt": 0}) is None
+    True
+    """
+    if not math.isfinite(v):
+        return "must be a finite number"
+    if "min" in meta and v < meta["min"]:
+        return f"is out of range (must be >= {meta['min']})"
+    if "max" in meta and v > meta["max"]:
+        return f"is out of range (must be <= {meta['max']})"
+    if "gt" in meta and not v > meta["gt"]:
+        return f"is out of range (must be > {meta['gt']})"
+    if "lt" in meta and not v < meta["lt"]:
+        return f"is out of range (must be < {meta['lt']})"
+    return None
+
+
 def check_params(obj: Any, table: str, error: type[Exception]) -> None:
     """Check every field of dataclass ``obj`` against its metadata; raise ``error`` on the first fault.
 
@@ -97,15 +125,8 @@ def check_params(obj: Any, table: str, error: type[Exception]) -> None:
                 raise error(f"{key} = {value!r} is not one of {', '.join(map(repr, meta['choices']))}")
             continue
         for v in _numbers(value):
-            if not math.isfinite(v):
-                raise error(f"{key} = {v} must be a finite number")
-            if "min" in meta and v < meta["min"]:
-                raise error(f"{key} = {v} is out of range (must be >= {meta['min']})")
-            if "max" in meta and v > meta["max"]:
-                raise error(f"{key} = {v} is out of range (must be <= {meta['max']})")
-            if "gt" in meta and not v > meta["gt"]:
-                raise error(f"{key} = {v} is out of range (must be > {meta['gt']})")
-            if "lt" in meta and not v < meta["lt"]:
-                raise error(f"{key} = {v} is out of range (must be < {meta['lt']})")
+            fault = range_fault(v, meta)
+            if fault:
+                raise error(f"{key} = {v} {fault}")
         if any(k in meta for k in ("min", "max", "gt", "lt")) and not _numbers(value):
             raise error(f"{key} must be a number, got {value!r}")

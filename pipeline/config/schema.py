@@ -22,6 +22,7 @@ import typing
 from pathlib import Path
 from typing import Any
 
+from closures.params import range_fault
 from pipeline.errors import ConfigError
 
 _MISSING = dataclasses.MISSING
@@ -208,14 +209,9 @@ def section(cls: type, table: Any, name: str, *, source: str = "") -> Any:
         nums = value if isinstance(value, tuple) else (value,)
         for v in nums:
             if isinstance(v, (int, float)) and not isinstance(v, bool):
-                if "min" in meta and v < meta["min"]:
-                    raise ConfigError(f"{where}{key} = {v} is out of range (must be >= {meta['min']})")
-                if "max" in meta and v > meta["max"]:
-                    raise ConfigError(f"{where}{key} = {v} is out of range (must be <= {meta['max']})")
-                if "gt" in meta and not v > meta["gt"]:
-                    raise ConfigError(f"{where}{key} = {v} is out of range (must be > {meta['gt']})")
-                if "lt" in meta and not v < meta["lt"]:
-                    raise ConfigError(f"{where}{key} = {v} is out of range (must be < {meta['lt']})")
+                fault = range_fault(v, meta)
+                if fault:
+                    raise ConfigError(f"{where}{key} = {v} {fault}")
         if "choices" in meta and value not in meta["choices"]:
             raise ConfigError(f"{where}{key} = {value!r} is not one of {', '.join(map(repr, meta['choices']))}")
         kwargs[fname] = value

@@ -2,8 +2,9 @@
 
 ``analyse_drum`` runs, for a scene of ``kind = "drum"``:
 
-1. interfaces (:mod:`pipeline.drum.interfaces`, section V) on each view -- the scene's ``frames``, or
-   each ``[[views]]`` entry of a two-half scene, stitched into one profile over the drum;
+1. interfaces (section V) on each view -- the scene's ``frames``, or each ``[[views]]`` entry of a
+   two-half scene: the axis found from the rim or the given one checked (:mod:`pipeline.drum.axis`),
+   then H(X), S(X) (:mod:`pipeline.drum.interfaces`), stitched into one profile over the drum;
 2. appendix C (:func:`closures.geometry.curvilinear`): x(X), theta(X) from a smoothing fit, R(x)
    along the normal;
 3. the closures (:func:`closures.fitting.fit_drum`): q from the exact integral of eq. 6,
@@ -31,7 +32,8 @@ from pipeline.errors import USER_ERRORS, ConfigError, InputError
 from pipeline.frames.readahead import ReadAhead
 from pipeline.frames import open_frames
 from pipeline.store.writer import write
-from pipeline.drum.interfaces import ExtractSettings, Profiles, ViewGeometry, check_axis, extract_interfaces, extrapolate_lag, find_axis, fit_lag_bias, frame_stats, frames_used, lag_bias_rms_mm, restore_highlight_offset, stitch
+from pipeline.drum.axis import ViewGeometry, check_axis, find_axis, frame_stats
+from pipeline.drum.interfaces import ExtractSettings, Profiles, extract_interfaces, extrapolate_lag, fit_lag_bias, frames_used, lag_bias_rms_mm, restore_highlight_offset, stitch
 from pipeline.config.scene import Scene, scene_views
 
 log = logging.getLogger("drumflow")

@@ -20,7 +20,8 @@ from pipeline.cli.bench.end_to_end import copy_first_frames, decode_seconds, run
 from pipeline.drum.drum_stage import analyse_drum
 from pipeline.errors import InputError
 from pipeline.frames import open_frames
-from pipeline.drum.interfaces import RPM, ExtractSettings, ViewGeometry, extract_interfaces, find_axis, frame_stats
+from pipeline.drum.axis import ViewGeometry, find_axis, frame_stats
+from pipeline.drum.interfaces import RPM, ExtractSettings, extract_interfaces
 from pipeline.config.scene import load_scene
 from synthetic.drum_movie import render
 

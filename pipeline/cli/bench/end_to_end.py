@@ -68,7 +68,7 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
     from pipeline.config.scene import load_scene
     from pipeline.slice.slice_stage import analyse_slice, slice_settings
 
-    n = 120 if quick else 1000
+    n = 120 if quick else 3000  # the goals are stated for a 3000-frame movie
     rows, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
         doc = {"scene": {"kind": "slice", "frames": "frames", "fps": 1000.0, "pixel_size_mm": 0.227},

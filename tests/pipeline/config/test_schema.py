@@ -31,6 +31,16 @@ def test_bad_values_name_the_key(changes, message):
         scene_from_doc(doc_with(**changes))
 
 
+@pytest.mark.parametrize("key", ["beads__porthole_factor", "drum__gap_mm", "binarise__threshold", "locate__noise_px",
+                                 "scene__fps", "beads__diameter_mm", "profile__layer_mm"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
+def test_every_number_must_be_finite(key, value):
+    # NaN and inf compare false against every bound: a key with no upper bound let them through
+    table, name = key.split("__")
+    with pytest.raises(ConfigError, match=rf"{table}\.{name} = -?(nan|inf) must be a finite number"):
+        scene_from_doc(doc_with(**{key: value}))
+
+
 def test_missing_required_key_and_table():
     doc = doc_with()
     del doc["scene"]["pixel_size_mm"]

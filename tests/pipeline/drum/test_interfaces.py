@@ -1,40 +1,19 @@
-"""Section V interfaces on rendered half-drum movies: H, S against the renderer's truth, the axis."""
+"""Section V interfaces on rendered half-drum movies: H, S against the renderer's truth."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import cv2
-import h5py
 import numpy as np
 import pytest
 
 from pipeline.errors import InputError
 from pipeline.frames import open_frames
-from pipeline.drum.interfaces import RPM, ExtractSettings, Profiles, ViewGeometry, changed, check_axis, extract_interfaces, find_axis, frame_stats, rotation_warp, stitch
-from pipeline.config.scene import load_scene
-from synthetic.drum_movie import render
+from pipeline.drum.axis import ViewGeometry, find_axis, frame_stats
+from pipeline.drum.interfaces import RPM, ExtractSettings, Profiles, changed, extract_interfaces, rotation_warp, stitch
 
 BEAD_PX = 3.0 / 0.468
 SETTINGS = ExtractSettings(bursts=2)
-
-
-def render_movie(out: Path, n_frames: int = 50, **render_kw) -> Path:
-    drum = render_kw.pop("drum", {})
-    doc = {"scene": {"kind": "drum", "fps": 250.0, "pixel_size_mm": 0.468},
-           "beads": {"diameter_mm": 3.0},
-           "drum": {"diameter_mm": 450.0, "omega_rpm": 3.0, **drum},
-           "render": {"n_frames": n_frames, **render_kw}}
-    render(doc, out)
-    return out
-
-
-def view_of(out: Path) -> tuple[object, ViewGeometry, dict]:
-    scene = load_scene(out / "scene.toml")
-    geom = ViewGeometry(tuple(scene.drum.centre_px), 0.468, 225.0, scene.drum.omega_rpm * RPM, 250.0)
-    with h5py.File(out / "truth.h5", "r") as f:
-        truth = {k: f["truth"][k][()] for k in f["truth"]}
-    return open_frames(out / "frames"), geom, truth
 
 
 def central_errors(prof: Profiles, truth: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -53,20 +32,8 @@ def rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a ** 2)))
 
 
-@pytest.fixture(scope="module")
-def right3(tmp_path_factory):
-    return render_movie(tmp_path_factory.mktemp("right3"))
-
-
-@pytest.fixture(scope="module")
-def left6_mirrored(tmp_path_factory):
-    """-6 rpm (the layer flows to the right, P on the left wall), the left half, a steeper chord."""
-    return render_movie(tmp_path_factory.mktemp("left6"), drum={"omega_rpm": -6.0}, half="left",
-                        theta_deg=40.0, p_per_s=12.0)
-
-
 @pytest.mark.parametrize("movie", ["right3", "left6_mirrored"])
-def test_interfaces_match_the_truth(movie, request):
+def test_interfaces_match_the_truth(movie, request, view_of):
     src, geom, truth = view_of(request.getfixturevalue(movie))
     prof = extract_interfaces(src, geom, SETTINGS, bead_px=BEAD_PX)
     dH, dS = central_errors(prof, truth)
@@ -77,7 +44,7 @@ def test_interfaces_match_the_truth(movie, request):
     assert prof.n_bursts == 2 and len(prof.X_mm) == 480
 
 
-def test_rotation_compensation_keeps_the_bed_still(left6_mirrored):
+def test_rotation_compensation_keeps_the_bed_still(left6_mirrored, view_of):
     """Turned back with the drum the bed does not change; not turned, it is taken for flow."""
     src, geom, truth = view_of(left6_mirrored)
     f0, f2 = src.get_frame(0), src.get_frame(2)
@@ -99,29 +66,6 @@ def test_rotation_compensation_keeps_the_bed_still(left6_mirrored):
     # without compensation the bed joins the layer: H is lost (the region reaches the frame) or far off
     lost = ~np.isfinite(dH_moving)
     assert lost.mean() > 0.5 or rms(dH_moving[~lost]) > 5.0
-
-
-@pytest.mark.parametrize("movie", ["right3", "left6_mirrored"])
-def test_axis_found_from_the_rim(movie, request):
-    src, geom, _ = view_of(request.getfixturevalue(movie))
-    mean, spread = frame_stats(src, 25)
-    fit = find_axis(mean, spread, geom.radius_px, BEAD_PX, "test")
-    assert math.hypot(fit.centre_px[0] - geom.centre_px[0], fit.centre_px[1] - geom.centre_px[1]) < 1.5
-    assert fit.rms_px < 1.0 and fit.arc_deg > 15
-
-
-def test_an_axis_that_cannot_be_right_is_refused(right3):
-    src, geom, _ = view_of(right3)
-    mean, spread = frame_stats(src, 25)
-    check_axis(mean, spread, geom, BEAD_PX, "test")  # the right one passes
-    wrong = ViewGeometry((geom.centre_px[0] + 25, geom.centre_px[1]), 0.468, 225.0, geom.omega_rad_s, 250.0)
-    with pytest.raises(InputError, match="does not match the rim"):
-        check_axis(mean, spread, wrong, BEAD_PX, "test")
-    outside = ViewGeometry((3000.0, 200.0), 0.468, 225.0, geom.omega_rad_s, 250.0)
-    with pytest.raises(InputError, match="outside the drum"):
-        check_axis(mean, spread, outside, BEAD_PX, "test")
-    with pytest.raises(InputError, match="rim"):  # a much smaller drum has no rim here
-        find_axis(mean, spread, 150.0, BEAD_PX, "test")
 
 
 def test_still_movie_has_no_layer(tmp_path):
@@ -163,7 +107,7 @@ def test_stitch_averages_the_overlap_and_keeps_gaps():
     assert np.allclose(out.S_mm[np.isfinite(out.S_mm)], line(out.X_mm[np.isfinite(out.S_mm)], 20.0), atol=1e-9)
 
 
-def test_second_lag_measures_the_lag_bias_without_changing_lag_k(right3):
+def test_second_lag_measures_the_lag_bias_without_changing_lag_k(right3, view_of):
     """H from lag 2k (same pass) reads lower where the bed feeds the layer, by about |Omega| w k / fps
     more, growing towards the top point P; the lag-k profiles are exactly those without the check."""
     import dataclasses
@@ -264,22 +208,7 @@ def test_one_pass_flags_equal_the_two_comparisons():
     np.testing.assert_array_equal(changed_either_u8(prev_w, cur_b, cur, prev, 7, 3, table), want)
 
 
-def test_axis_found_from_a_thin_bright_rim_ring(tmp_path):
-    """The independent renderer draws the wall as a thin bright ring (two edges): the axis is found
-    from its inner edge, within 0.5 px of the truth."""
-    from synthetic.independent import render_independent_drum
-    out = tmp_path / "ind"
-    render_independent_drum(out, n_frames=12, seed=3, half="right", omega_rpm=6.0)
-    scene = load_scene(out / "scene.toml")
-    px = scene.scene.pixel_size_mm
-    mean, spread = frame_stats(open_frames(out / "frames"), 12)
-    fit = find_axis(mean, spread, scene.drum.diameter_mm / 2 / px, scene.beads.diameter_mm / px, "test")
-    true = scene.drum.centre_px
-    assert math.hypot(fit.centre_px[0] - true[0], fit.centre_px[1] - true[1]) < 0.5
-    assert fit.rms_px < 0.5 and fit.arc_deg > 15
-
-
-def test_compiled_comparison_flags_what_the_cv2_comparison_flags(right3):
+def test_compiled_comparison_flags_what_the_cv2_comparison_flags(right3, view_of):
     """One comparison (frames 10 - k and 10) over band pieces: the compiled path (compare_pieces) gives
     exactly compare_turned's flags piece by piece, and the flags of cv2's bicubic warps on all but a
     few pixels (those within a grey level of the threshold)."""

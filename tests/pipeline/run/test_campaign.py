@@ -40,6 +40,7 @@ def fingerprint(path):
     return attrs, data
 
 
+@pytest.mark.slow  # a campaign run three ways: in sequence, on processes, on a local dask cluster
 def test_sequential_processes_and_dask_agree(campaign, tmp_path):
     import distributed
 

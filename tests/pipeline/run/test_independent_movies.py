@@ -7,6 +7,8 @@ import pipeline
 from synthetic import independent as ind
 
 
+pytestmark = pytest.mark.slow  # each movie is rendered and analysed end to end
+
 SLICE_MOVIES = {
     "35deg-right": dict(seed=0, n_frames=200),
     "42deg-left-R15": dict(seed=2, n_frames=200, theta_deg=42.0, R_mm=15.0, flow_direction=-1),

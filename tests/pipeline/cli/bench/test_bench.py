@@ -1,13 +1,16 @@
-"""``drumflow bench --quick`` (pipeline.cli.bench/__main__.py): the table is well formed (not its timings)."""
+"""``drumflow bench --quick`` (pipeline/cli/bench/__main__.py): the table is well formed (not its timings)."""
 from __future__ import annotations
 
 import csv
 import math
 
+import pytest
+
 from pipeline.cli.bench.__main__ import BENCHES, run
 from pipeline.cli.bench.pareto import COLUMNS, mark_pareto
 
 
+@pytest.mark.slow  # the whole quick bench: about a minute
 def test_quick_bench_writes_a_well_formed_table(tmp_path, capsys):
     assert run(True, tmp_path) == 0
     printed = capsys.readouterr().out
