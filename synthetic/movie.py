@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import shutil
 import typing
 from dataclasses import dataclass
 from pathlib import Path

@@ -1,6 +1,6 @@
 """The ``drumflow`` command line: one module per command in :mod:`pipeline.cli`.
 
-Each command module has ``register(subparsers)``, which adds its parser and sets ``func`` to the
+Each command module has ``register(sub, common)``, which adds its parser and sets ``func`` to the
 function that runs it.  Bad input raises one of :data:`~pipeline.errors.USER_ERRORS`: its one line goes to
 stderr and the exit status is 2, without a traceback.
 """
@@ -65,10 +65,7 @@ def setup_logging(args: argparse.Namespace) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line ``argv`` (None: the process's own, ``sys.argv[1:]``); returns the exit status."""
-    return run_command(sys.argv[1:] if argv is None else list(argv))
-
-
-def run_command(argv: list[str]) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(command_of(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

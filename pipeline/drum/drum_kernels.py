@@ -51,7 +51,7 @@ def _row_taps_clamped(row, out, xs, xe, off, w0, w1, w2, w3):
 def _column_taps(t, k, ew, out, ys, ye, xs, xe):
     """out[y, x] = sum_i ew[i, x] t[k + y + i, x] for ys <= y < ye, xs <= x < xe, rounded and saturated
     to uint8.  (Whole C-ordered arrays and row slices of them: the slices are contiguous, so the loop
-    vectorises; slices of a 2-D sub-block are strided and ran ~3x slower.)"""
+    vectorises; slices of a 2-D sub-block are strided and do not.)"""
     e0, e1, e2, e3 = ew[0, xs:xe], ew[1, xs:xe], ew[2, xs:xe], ew[3, xs:xe]
     for y in range(ys, ye):
         a0, a1, a2, a3 = t[k + y, xs:xe], t[k + y + 1, xs:xe], t[k + y + 2, xs:xe], t[k + y + 3, xs:xe]

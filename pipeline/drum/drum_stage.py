@@ -266,7 +266,7 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
             log.warning("the profile extrapolated to zero lag has no appendix C profile (%s)", exc)
     if curv0 is not None:
         # the same without H's highlight-reach correction: the other end of that systematic, for
-        # the sign test of the zero-lag check (closures.fitting.check_zero_lag; docs/drum.md, sixth pass)
+        # the sign test of the zero-lag check (closures.fitting.check_zero_lag; docs/drum.md, "The reach correction as a systematic of the zero-lag check")
         try:
             curv0_no_reach = appendix_c(extrapolate_lag(stitch(
                 [restore_highlight_offset(v) for v, _ in modelled], scene.scene.pixel_size_mm)))

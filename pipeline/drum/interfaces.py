@@ -192,9 +192,9 @@ def turn(img: np.ndarray, M: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     output of ``size`` = (width, height): bicubic, the border replicated (as ``cv2.warpAffine`` with
     INTER_CUBIC and BORDER_REPLICATE, to one grey level).
 
-    uint8 frames under a rotation of less than 45 deg take :func:`turn_cubic_u8` (168 us per 400x480
-    frame here against cv2's bicubic's 0.7-1.4 ms on 2-1 threads: cv2's is not vectorised); other
-    frames cv2.
+    uint8 frames under a rotation of less than 45 deg take :func:`turn_cubic_u8`, several times
+    faster than cv2's bicubic, which is not vectorised (``python -m pipeline.cli.bench.drum_bench``
+    times both); other frames cv2.
     """
     if img.dtype == np.uint8 and abs(M[0, 1]) < MAX_CUBIC_U8_SIN and img.flags.c_contiguous:
         return turn_cubic_u8(img, M, size[0], size[1])
@@ -598,7 +598,8 @@ def restore_highlight_offset(prof: Profiles) -> Profiles:
     """H and H(2k) moved back down by the highlight reach :func:`remove_highlight_offset` took off.
 
     The reach correction assumes the lowest flowing beads' centres lie on the interface; measured
-    against both renderers' truths they lie above it by about as much (docs/drum.md, sixth pass),
+    against both renderers' truths they lie above it by about as much (docs/drum.md, "The reach
+    correction as a systematic of the zero-lag check"),
     so the correction of H is a systematic of its own size, r / cos(slope), and of known sign.
     This profile is the other end of that range, for the zero-lag check
     (:func:`closures.fitting.check_zero_lag`); S keeps its correction (it agrees with the truth

@@ -18,7 +18,7 @@ import numpy as np
 from pipeline.errors import InputError
 
 from pipeline.frames.directory import ImageDirectory
-from pipeline.frames.reader import FrameReader, FrameSource, FrameSubset, natural_key, to_grey
+from pipeline.frames.reader import FrameReader, FrameSource, FrameSubset
 from pipeline.frames.tiff import MultipageTiff
 from pipeline.frames.array import ArrayFrames, SequenceFrames
 

@@ -19,8 +19,8 @@ are kept in memory, and every setting is timed on the same frames:
   the standard locate path, and trackpy's locate + link feeding the same profile code; errors
   |theta - 35| (deg), |gamma_dot / 34 - 1| and |R - 12| (mm), averaged over three movies (seeds
   1-3; one in ``--quick``): a single movie's errors are mostly chance.
-* ``slice-time``: CPU time and frames/s of each stage, before (binarise + locate, k-d tree
-  linker, ``np.add.at`` histogram) and after (the numba kernels); no error.
+* ``slice-time``: CPU time and frames/s of each stage on the reference path (binarise + locate,
+  k-d tree linker, ``np.add.at`` histogram) and on the numba kernels a run uses; no error.
 
 ``seconds`` is CPU time of this process (``time.process_time``, the best of ``repeat`` runs):
 the analysis is single-threaded, so it is its cost on one core, independent of what else runs on
@@ -306,7 +306,7 @@ def bench_analysis(movies: list[list[np.ndarray]], settings, repeat: int) -> lis
 
 
 def bench_stages(frames, settings, repeat: int) -> list[dict]:
-    """CPU time per stage, before (the standard path) and after (the numba kernels)."""
+    """CPU time per stage on the reference path (numpy, OpenCV, k-d trees) and on the numba kernels."""
     from pipeline.slice.binarise import binarise
     from pipeline.slice.link import link_window, link_window_kdtree
     from pipeline.slice.locate import locate
@@ -334,15 +334,15 @@ def bench_stages(frames, settings, repeat: int) -> list[dict]:
     t_all, w_all, _ = cpu(lambda: analyse_slice(iter(frames), frames[0].shape, settings), repeat)
     s = "slice-time"
     return [
-        row(s, "binarise+locate: before (binarise + locate)", t_old, n, wall=w_old),
-        row(s, "binarise+locate: after (fast path)", t_loc, n, wall=w_loc),
-        row(s, "link: before (k-d trees)", t_kdt, n, wall=w_kdt),
-        row(s, "link: after (numba kernel)", t_lnk, n, wall=w_lnk),
-        row(s, "centre histogram: before (np.add.at)", t_hist_old, n, wall=w_hist_old),
-        row(s, "track stage: after (link + histogram + buffers)", t_trk, n, wall=w_trk),
+        row(s, "binarise+locate: reference (binarise + locate)", t_old, n, wall=w_old),
+        row(s, "binarise+locate: fast path (default)", t_loc, n, wall=w_loc),
+        row(s, "link: reference (k-d trees)", t_kdt, n, wall=w_kdt),
+        row(s, "link: numba kernel (default)", t_lnk, n, wall=w_lnk),
+        row(s, "centre histogram: reference (np.add.at)", t_hist_old, n, wall=w_hist_old),
+        row(s, "track stage: kernels (link + histogram + buffers)", t_trk, n, wall=w_trk),
         row(s, "orient + profile + fit (once per movie)", t_post, n, wall=w_post),
-        row(s, "before: sum of the stages", t_old + t_kdt + t_hist_old + t_post, n),
-        row(s, "after: analyse_slice, whole", t_all, n, wall=w_all),
+        row(s, "reference path: sum of the stages", t_old + t_kdt + t_hist_old + t_post, n),
+        row(s, "analyse_slice, whole (default)", t_all, n, wall=w_all),
     ]
 
 

@@ -120,7 +120,7 @@ def test_only_the_command_run_is_imported_and_help_lists_every_command():
 
 def test_a_run_process_and_main_with_argv_behave_alike(movie, tmp_path, capsys):
     """The process's own command line and ``main([...])`` take the same path: the same output, file
-    and status, and a normal exit (nothing the process set up at start or skipped at its end)."""
+    and status, and the same exit."""
     out = tmp_path / "process.h5"
     cmd = [sys.executable, "-m", "pipeline.cli.main", "run", str(movie), "--out", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True)

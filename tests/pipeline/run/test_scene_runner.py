@@ -90,10 +90,11 @@ def test_the_locate_kernel_releases_the_gil_while_it_runs():
     import threading
     import time
 
-    from pipeline.slice.fastlocate import fast_locate, kernels
+    from pipeline.slice import locate_kernels
+    from pipeline.slice.fastlocate import fast_locate
 
     for name in ("locate", "frame_signal", "signal_level", "add_centres", "gauss_refine", "disc_refine"):
-        assert getattr(kernels(), name).targetoptions.get("nogil") is True, name
+        assert getattr(locate_kernels, name).targetoptions.get("nogil") is True, name
     settings = slice_settings(scene_from_doc(DOC))
     rng = np.random.default_rng(0)
     big = rng.integers(0, 60, (3000, 3000)).astype(np.uint8)

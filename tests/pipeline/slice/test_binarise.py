@@ -1,4 +1,4 @@
-"""Tests of pipeline/binarise.py: thresholds, background removal, invert, the band-pass."""
+"""Tests of pipeline/slice/binarise.py: thresholds, background removal, invert, the band-pass."""
 from __future__ import annotations
 
 import numpy as np

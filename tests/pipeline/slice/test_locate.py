@@ -1,4 +1,4 @@
-"""Tests of pipeline/locate.py against known truth: the renderer's bead positions and drawn spots.
+"""Tests of pipeline/slice/locate.py against known truth: the renderer's bead positions and drawn spots.
 
 Centroid errors are reported both ways: radial RMS, sqrt(<dx^2 + dy^2>), and per axis,
 sqrt(<dx^2>) and sqrt(<dy^2>) (for an isotropic error the per-axis RMS is the radial / sqrt 2).
@@ -338,7 +338,7 @@ def test_no_beads_gives_empty_features():
 
 
 def figures() -> None:
-    """Print the figures quoted in docs/locate.md (``python tests/pipeline/test_locate.py``)."""
+    """Print the figures quoted in docs/locate.md (``python tests/pipeline/slice/test_locate.py``)."""
     import time
 
     import trackpy as tp
