@@ -2,7 +2,8 @@
 
 Closure models of the depth-averaged (Saint-Venant) equations, the unsteady 1D solver, the steady
 drum as a forward model, the appendix C geometry and the closure fits of a drum profile, the
-porthole (visible fraction) curve and the combination of campaign results.  Functions take and
+porthole (visible fraction) curve and the combination of campaign results; :data:`MODELS` maps
+each closure model's name (the ``closure.model`` config key) to its class.  Functions take and
 return numpy arrays and dataclasses (mm, s, rad or deg as the names say); nothing here reads or
 writes files.  Every error raised on purpose is a :class:`ClosureError` (a ``ValueError``).
 

@@ -70,6 +70,26 @@ def flow_rate_exact(X_mm, H_mm, omega_rad_s: float, radius_mm: float) -> np.ndar
     Exact for any interface shape, because w dx = -(X dX + H dH); it needs no view of P and no
     derivative of the profile.
 
+    Parameters
+    ----------
+    X_mm, H_mm : array_like, shape (N,)
+        The interface points in the gravity frame, origin on the drum axis (mm); any broadcastable
+        shapes work.
+    omega_rad_s : float
+        Rotation speed Omega (rad/s, signed; only |Omega| enters); not 0.
+    radius_mm : float
+        Drum radius L (mm).
+
+    Returns
+    -------
+    np.ndarray, shape (N,)
+        The flow rate per unit width q at each point (mm^2/s); negative outside the disc.
+
+    Raises
+    ------
+    ClosureError
+        If Omega = 0 or is not finite.
+
     Examples
     --------
     >>> import numpy as np
@@ -86,6 +106,24 @@ def flow_rate_integrated(x_mm, X_mm, H_mm, theta_rad, omega_rad_s: float, q0: fl
 
     Composite Simpson rule on the (possibly non-uniform) x samples
     (``scipy.integrate.cumulative_simpson``), fourth order in the spacing.  ``q0`` is q at x[0] (0 when x[0] is the top point P).
+
+    Parameters
+    ----------
+    x_mm : array_like, shape (N,)
+        Curvilinear coordinate along the interface, finite and strictly increasing, N >= 2 (mm).
+    X_mm, H_mm : array_like, shape (N,)
+        The interface points in the gravity frame, origin on the drum axis (mm).
+    theta_rad : array_like, shape (N,)
+        Slope of the interface in the flow frame (rad).
+    omega_rad_s : float
+        Rotation speed Omega (rad/s, signed: its sign mirrors X, see :func:`exchange_w_mm`); not 0.
+    q0 : float
+        The flow rate at x[0] (mm^2/s).
+
+    Returns
+    -------
+    np.ndarray, shape (N,)
+        The flow rate per unit width q at each x (mm^2/s); ``q[0] == q0``.
 
     Raises
     ------
@@ -434,8 +472,6 @@ def fit_F1F2(theta_rad, R_mm, gamma_mm_per_s, use, *, gamma_dot_per_s: float, mu
             idx = block_bootstrap_indices(sel.size, block_length(y - A @ coef), n_boot, rng)
             hw = ci95_half_width(_batched_lstsq(A[idx], y[idx]))
             rows.append((float(np.degrees(th_c)), coef[0], hw[0], coef[1], hw[1], sel.size))
-    if not rows:
-        log.warning("F1/F2: no slope bin with %d points or more", min_points)
     cols = list(zip(*rows)) if rows else [[]] * 6
     return F1F2Fit(*(np.asarray(c, dtype=float) for c in cols[:5]), n_points=np.asarray(cols[5], dtype=int))
 
@@ -602,18 +638,48 @@ def slice_closure_check(z_mm, vx_mm_per_s, vx2_mm2_per_s2, n, gamma_dot_per_s: f
 
 @dataclass(frozen=True)
 class DrumClosures:
-    """Everything the drum stage writes under ``/closures``.
+    """Everything the drum stage writes under ``/closures`` (made by :func:`fit_drum`).
 
-    Scalars: p_a_per_s, p_b_per_s (+ _ci95), rms_a_mm, rms_b_mm, best, mu, eta_per_m,
-    mu_fitted_p, eta_fitted_p_per_m (+ _ci95), gamma_dot_per_s, omega_rpm, the range L_Omega
-    (``slope_range``) and q_agreement (max |q_integrated - q_exact| / max q_exact, NaN when P is
-    not in view).  Arrays along the profile (one length with the Curvilinear): x_mm,
-    q_mm2_per_s (exact), q_integrated_mm2_per_s (NaN without P), R_a_mm, R_b_mm,
-    F_per_rho_mm2_per_s2 (paper), F_per_rho_fitted_p_mm2_per_s2.  F1F2 (paper's convention) and
-    F1F2_fitted_p per slope bin.  ``scenarios_zero_lag``: the scenario fit of the profile
-    extrapolated to zero lag (None if not made) and ``best_single_lag`` the verdict before the
-    check of :func:`check_zero_lag` ("" without it); ``scenarios_zero_lag_no_reach`` the same fit
-    with H's highlight-reach correction undone (the other end of that systematic; None if not made).
+    Arrays along the profile have shape (N,), N the length of the :class:`Curvilinear` fitted.
+
+    Attributes
+    ----------
+    scenarios : ScenarioFit
+        Scenarios (a) and (b): p_a_per_s, p_b_per_s (1/s, with ``_ci95``), rms_a_mm, rms_b_mm (mm),
+        the verdict ``best`` and the predicted profiles R_a_mm, R_b_mm, shape (N,) (mm).
+    mu_eta : MuEtaFit
+        mu (1) and eta_per_m (1/m) of eq. 17 in the paper's convention and with the fitted p
+        (``mu_fitted_p``, ``eta_fitted_p_per_m``), each with ``_ci95``.
+    slope_range : SlopeRange
+        The range L_Omega of constant slope (x_start_mm, x_end_mm in mm, theta_deg in deg, mask
+        of shape (N,)).
+    F1F2 : F1F2Fit
+        F1 (mm/s) and F2 (1/(mm s)) per slope bin, shape (bins,), in the paper's convention.
+    F1F2_fitted_p : F1F2Fit
+        The same with the fitted p.
+    gamma_dot_per_s : float
+        The shear rate the fits used (1/s).
+    omega_rpm : float
+        Rotation speed (rpm, signed).
+    q_agreement : float
+        max |q_integrated - q_exact| / max q_exact (1); NaN when P is not in view.
+    x_mm : np.ndarray, shape (N,)
+        Curvilinear coordinate from the top point downhill (mm).
+    q_mm2_per_s : np.ndarray, shape (N,)
+        Flow rate from the exact integral of eq. 6 (mm^2/s).
+    q_integrated_mm2_per_s : np.ndarray, shape (N,)
+        Flow rate from eq. 6 integrated numerically from P (mm^2/s); NaN when P is not in view.
+    F_per_rho_mm2_per_s2 : np.ndarray, shape (N,)
+        The force of eq. 14 per unit density with p = gamma_dot / 2 (mm^2/s^2).
+    F_per_rho_fitted_p_mm2_per_s2 : np.ndarray, shape (N,)
+        The same with the fitted p of scenario (a) (mm^2/s^2).
+    scenarios_zero_lag : ScenarioFit or None
+        The scenario fit of the profile extrapolated to zero lag (None if not made).
+    best_single_lag : str
+        The verdict before the check of :func:`check_zero_lag` ("" without it).
+    scenarios_zero_lag_no_reach : ScenarioFit or None
+        The zero-lag fit with H's highlight-reach correction undone (the other end of that
+        systematic; None if not made).
 
     Examples
     --------
@@ -724,6 +790,14 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
         (:func:`pipeline.drum.interfaces.restore_highlight_offset`), or None: the other end of that
         systematic in :func:`check_zero_lag`'s sign test (fitted with the same R_sys_zero_lag_mm).
 
+    Returns
+    -------
+    DrumClosures
+        The scenario fits (p_a_per_s, p_b_per_s in 1/s with 95 % half-widths, the verdict
+        ``best``), mu and eta (1, 1/m), the range L_Omega, the F1/F2 fits per slope bin and the
+        profiles along the layer (arrays of shape (N,), N the length of ``curv``): q exact and
+        integrated (mm^2/s) and F/rho in both conventions (mm^2/s^2).
+
     Raises
     ------
     ClosureError
@@ -786,6 +860,9 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
                    bin_deg=bin_deg, n_boot=n_boot, seed=seed)
     f12_fit = fit_F1F2(th, R, gam_fit, lomega.mask, gamma_dot_per_s=gamma_dot_per_s,
                        mu=mu_eta.mu_fitted_p, bin_deg=bin_deg, n_boot=n_boot, seed=seed)
+    if not f12.theta_deg.size and not f12_fit.theta_deg.size:
+        log.warning("F1/F2 (eq. 15) not fitted at %g rpm: no %g-deg slope bin of the constant-slope "
+                    "range holds %d points or more", omega_rpm, bin_deg, MIN_FIT_POINTS)
     return DrumClosures(scenarios=scen, mu_eta=mu_eta, slope_range=lomega, F1F2=f12,
                         F1F2_fitted_p=f12_fit, gamma_dot_per_s=float(gamma_dot_per_s),
                         scenarios_zero_lag=scen0, best_single_lag=best_single,

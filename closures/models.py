@@ -25,6 +25,8 @@ Internal units: mm, s, rad; g = 9810 mm/s^2.  The same laws are compiled with nu
 hot loops (``kernel_flux`` ... below, dispatched on ``model.kind`` with ``model.kernel_params()``);
 the tests check that both agree.
 
+:data:`MODELS` maps each model's name (the ``closure.model`` key) to its class.
+
 Every parameter carries its constraints as field metadata (:func:`closures.params.param`); a model
 refuses a non-finite or out-of-range parameter with a :class:`~closures.exceptions.ClosureError`, whether
 it is built in Python or from a ``[closure]`` config table.
@@ -186,12 +188,20 @@ class Coulomb(QuadraticFlux, ClosureModel):
     Exact exchange: R(t) = max(R0 + F1 t, 0) (a layer below repose stops at t* = R0 / |F1|).
     Source: the basal-friction terms of the paper's eq. 17 alone (eta = 0).
 
-    Parameters ([closure] keys)
+    The parameters are keyword-only; their names are the ``[closure]`` keys (``model = "coulomb"``).
+
+    Parameters
     ----------
-    gamma_dot_per_s : shear rate gamma_dot (1/s), default 34.
-    mu : basal friction coefficient (close to tan theta_r), default 0.435 (tan 23.5 deg).
-    p_per_s : flux coefficient p (1/s); default gamma_dot / 2 (the paper fits 14 in the drum).
-    theta_d_deg, erosion_cutoff_mm : the no-erosion rule (see :class:`ClosureModel`).
+    gamma_dot_per_s : float
+        Shear rate gamma_dot (1/s), > 0; default 34.
+    mu : float
+        Basal friction coefficient (1; close to tan theta_r), >= 0; default 0.435 (tan 23.5 deg).
+    p_per_s : float or None
+        Flux coefficient p in q = p R^2 (1/s), > 0; None (the default) means gamma_dot / 2 (the
+        paper fits 14 in the drum).
+    theta_d_deg, erosion_cutoff_mm : float
+        The no-erosion rule: starting angle (deg, default 27.5) and cutoff thickness (mm, default
+        3); see :class:`ClosureModel`.
 
     Examples
     --------
@@ -245,13 +255,22 @@ class Bonamy(Coulomb):
     30 deg with the paper's values); with F1 < 0 it stops in finite time.  Exact exchange: the
     tanh / coth / tan laws (:func:`riccati_step`).
 
-    Parameters ([closure] keys)
+    The parameters are keyword-only; their names are the ``[closure]`` keys (``model = "bonamy"``).
+
+    Parameters
     ----------
-    gamma_dot_per_s : shear rate gamma_dot (1/s), default 34.
-    mu : basal friction coefficient (close to tan theta_r), default 0.435 (tan 23.5 deg).
-    eta_per_m : sidewall friction coefficient eta (1/m), default 10.
-    p_per_s : flux coefficient p (1/s); default gamma_dot / 2 (the paper fits 14 in the drum).
-    theta_d_deg, erosion_cutoff_mm : the no-erosion rule (see :class:`ClosureModel`).
+    gamma_dot_per_s : float
+        Shear rate gamma_dot (1/s), > 0; default 34.
+    mu : float
+        Basal friction coefficient (1; close to tan theta_r), >= 0; default 0.435 (tan 23.5 deg).
+    eta_per_m : float
+        Sidewall friction coefficient eta (1/m), >= 0; default 10.
+    p_per_s : float or None
+        Flux coefficient p in q = p R^2 (1/s), > 0; None (the default) means gamma_dot / 2 (the
+        paper fits 14 in the drum).
+    theta_d_deg, erosion_cutoff_mm : float
+        The no-erosion rule: starting angle (deg, default 27.5) and cutoff thickness (mm, default
+        3); see :class:`ClosureModel`.
 
     Examples
     --------
@@ -292,14 +311,26 @@ class Rajchenbach(QuadraticFlux, ClosureModel):
     The floor theta_min keeps q and Gamma finite where the interface is flat or rises (the
     scenario itself predicts R -> infinity as theta -> 0, which is why the paper rejects it).
 
-    Parameters ([closure] keys)
+    The parameters are keyword-only; their names are the ``[closure]`` keys (``model = "rajchenbach"``).
+
+    Parameters
     ----------
-    gamma_dot_per_s : shear rate at theta_ref (1/s), default 34.
-    theta_ref_deg : slope at which gamma_dot = gamma_dot_per_s (deg), default 40 (the middle of the
-        paper's 31-48 deg).
-    mu, eta_per_m : as for bonamy.
-    p_per_s : flux coefficient at theta_ref (1/s); default gamma_dot / 2.
-    theta_min_deg : floor of theta in the sqrt(sin theta) law (deg), default 1.
+    gamma_dot_per_s : float
+        Shear rate at theta_ref (1/s), > 0; default 34.
+    theta_ref_deg : float
+        Slope at which gamma_dot = gamma_dot_per_s (deg), in (0, 90); default 40 (the middle of
+        the paper's 31-48 deg).
+    mu : float
+        Basal friction coefficient (1), >= 0; default 0.435.
+    eta_per_m : float
+        Sidewall friction coefficient eta (1/m), >= 0; default 10.
+    p_per_s : float or None
+        Flux coefficient at theta_ref (1/s), > 0; None (the default) means gamma_dot / 2.
+    theta_min_deg : float
+        Floor of theta in the sqrt(sin theta) law (deg), in (0, 90); default 1.
+    theta_d_deg, erosion_cutoff_mm : float
+        The no-erosion rule: starting angle (deg, default 27.5) and cutoff thickness (mm, default
+        3); see :class:`ClosureModel`.
 
     Examples
     --------
@@ -362,12 +393,24 @@ class Taberlet(QuadraticFlux, ClosureModel):
     Exact exchange: R(t) = R_inf + (R0 - R_inf) exp(-G t), stopped at 0 (finite-time stop below
     repose).
 
-    Parameters ([closure] keys)
+    The parameters are keyword-only; their names are the ``[closure]`` keys (``model = "taberlet"``).
+
+    Parameters
     ----------
-    gamma_dot_per_s, mu, p_per_s : as for bonamy.
-    mu_w : wall friction coefficient, default 0.056 (chosen so that R_inf(30 deg) = 17.7 mm, the
-        bonamy value, for a fair comparison).
-    gap_mm : the gap W between the walls (mm), default 7.
+    gamma_dot_per_s : float
+        Shear rate gamma_dot (1/s), > 0; default 34.
+    mu : float
+        Basal friction coefficient (1), >= 0; default 0.435.
+    mu_w : float
+        Sidewall Coulomb friction coefficient (1), >= 0; default 0.056 (chosen so that
+        R_inf(30 deg) = 17.7 mm, the bonamy value, for a fair comparison).
+    gap_mm : float
+        The gap W between the walls (mm), > 0; default 7.
+    p_per_s : float or None
+        Flux coefficient p in q = p R^2 (1/s), > 0; None (the default) means gamma_dot / 2.
+    theta_d_deg, erosion_cutoff_mm : float
+        The no-erosion rule: starting angle (deg, default 27.5) and cutoff thickness (mm, default
+        3); see :class:`ClosureModel`.
 
     Examples
     --------
@@ -421,13 +464,22 @@ class BCRE(PlugTransport, ClosureModel):
     q = v R,  V = v,  Gamma = a R (theta - theta_r).
     Exact exchange: R(t) = R0 exp(a (theta - theta_r) t) (a dry bed stays dry).
 
-    Parameters ([closure] keys)
+    The parameters are keyword-only; their names are the ``[closure]`` keys (``model = "bcre"``).
+
+    Parameters
     ----------
-    speed_mm_per_s : transport speed v (mm/s), default 300 (the bonamy mean velocity
-        gamma_dot R_inf / 2 at 30 deg).
-    a_per_s : rate per radian of excess slope (1/(s rad)), default 105 = g / (gamma_dot cos theta_r d)
-        with gamma_dot = 34 1/s and d = 3 mm (a one-bead-thick layer).
-    theta_r_deg : repose angle theta_r (deg), default 23.5.
+    speed_mm_per_s : float
+        Transport speed v (mm/s), > 0; default 300 (the bonamy mean velocity gamma_dot R_inf / 2
+        at 30 deg).
+    a_per_s : float
+        Exchange rate a per radian of excess slope (1/(s rad)), >= 0; default
+        105 = g / (gamma_dot cos theta_r d) with gamma_dot = 34 1/s and d = 3 mm (a
+        one-bead-thick layer).
+    theta_r_deg : float
+        Repose angle theta_r (deg), in (0, 90); default 23.5.
+    theta_d_deg, erosion_cutoff_mm : float
+        The no-erosion rule: starting angle (deg, default 27.5) and cutoff thickness (mm, default
+        3); see :class:`ClosureModel`.
 
     Examples
     --------
@@ -466,12 +518,20 @@ class Boutreux(PlugTransport, ClosureModel):
     (d/dtheta (sin - mu cos) = cos + mu sin = 1 / cos theta_r at mu = tan theta_r); the paper's
     section VI quotes g cos theta_r / gamma_dot.
 
-    Parameters ([closure] keys)
+    The parameters are keyword-only; their names are the ``[closure]`` keys (``model = "boutreux"``).
+
+    Parameters
     ----------
-    speed_mm_per_s : transport speed v (mm/s), default 300.
-    a_mm_per_s : exchange rate per radian (mm/(s rad)), default 314.6 = g / (gamma_dot cos theta_r)
-        with gamma_dot = 34 1/s, theta_r = 23.5 deg.
-    theta_r_deg : repose angle (deg), default 23.5.
+    speed_mm_per_s : float
+        Transport speed v (mm/s), > 0; default 300.
+    a_mm_per_s : float
+        Exchange rate a per radian of excess slope (mm/(s rad)), >= 0; default
+        314.6 = g / (gamma_dot cos theta_r) with gamma_dot = 34 1/s, theta_r = 23.5 deg.
+    theta_r_deg : float
+        Repose angle theta_r (deg), in (0, 90); default 23.5.
+    theta_d_deg, erosion_cutoff_mm : float
+        The no-erosion rule: starting angle (deg, default 27.5) and cutoff thickness (mm, default
+        3); see :class:`ClosureModel`.
 
     Examples
     --------
@@ -503,7 +563,8 @@ class Boutreux(PlugTransport, ClosureModel):
 MODELS: dict[str, type[ClosureModel]] = {
     cls.name: cls for cls in (Bonamy, Coulomb, Rajchenbach, Taberlet, BCRE, Boutreux)
 }
-"""Model name (the ``closure.model`` key) -> dataclass."""
+"""Model name (the ``closure.model`` key) -> dataclass: "bonamy", "coulomb", "rajchenbach",
+"taberlet", "bcre", "boutreux"."""
 
 
 # --------------------------------------------------------------------------------------------

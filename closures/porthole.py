@@ -557,9 +557,27 @@ def visible(centres: np.ndarray, d_mm: float, gap_mm: float,
 class PortholeCurve:
     """k(rho): real against seen volume fraction for one bead size and gap.
 
-    Arrays (shape (m,), sorted by ``rho_real``): ``rho_real``, ``rho_view``, ``k = rho_real /
-    rho_view`` and its 95 % half-width ``k_ci95`` (block bootstrap).  ``method`` is how the
-    fractions were lowered ("removal" or "contraction").
+    Made by :func:`porthole_curve`; the arrays have one length m (the measured fractions, the
+    dense packing last) and are sorted by ``rho_real``.
+
+    Attributes
+    ----------
+    rho_real : np.ndarray, shape (m,)
+        Real volume fraction, counting every bead centre in the bulk window (1).
+    rho_view : np.ndarray, shape (m,)
+        Volume fraction counted from the beads seen through the glass (1).
+    k : np.ndarray, shape (m,)
+        The porthole factor ``rho_real / rho_view`` (1, >= 1).
+    k_ci95 : np.ndarray, shape (m,)
+        95 % half-width of ``k`` (block bootstrap over x-blocks; inf if a resample saw no bead).
+    method : str
+        How the fractions were lowered: "removal" or "contraction".
+    d_mm : float
+        Bead diameter d (mm); NaN if not given.
+    gap_mm : float
+        Gap e between the plates (mm); NaN if not given.
+    rho_dense : float
+        Bulk volume fraction of the simulated (densest) packing (1); NaN if not given.
 
     Examples
     --------
@@ -689,9 +707,25 @@ def fit_k(curve: PortholeCurve, rho_min: float = 0.5, rho_max: float = 0.57) -> 
     interval of the scatter of their k about the fit (k drifts with rho, so a line is only an
     approximation over a wide range).
 
+    Parameters
+    ----------
+    curve : PortholeCurve
+        The measured k(rho) curve (:func:`porthole_curve`).
+    rho_min, rho_max : float
+        The range of real volume fractions fitted, inclusive (1); defaults 0.5 and 0.57, the
+        dense packings the paper's factor applies to.
+
     Returns
     -------
-    (k, k_ci95) : tuple of float
+    k : float
+        The fitted porthole factor (1).
+    k_ci95 : float
+        Its 95 % half-width (1).
+
+    Raises
+    ------
+    ClosureError
+        If no point of the curve lies in [rho_min, rho_max].
 
     Examples
     --------
@@ -758,6 +792,27 @@ def k_of_rho_view(rho_view, curve: PortholeCurve):
 @functools.lru_cache(maxsize=8)
 def curve_for(d_mm: float, gap_mm: float, seed: int = 0, method: str = "removal") -> PortholeCurve:
     """:func:`porthole_curve` with its defaults, computed once per process (for ``porthole_factor = "auto"``).
+
+    The result is cached (``functools.lru_cache``, 8 entries) on the arguments, so later calls with
+    the same cell return the same object at once.  The first call simulates full-size packings
+    (50 d x 40 d, four seeds) and takes a while.
+
+    Parameters
+    ----------
+    d_mm : float
+        Bead diameter d (mm).
+    gap_mm : float
+        Gap e between the plates (mm).
+    seed : int
+        Seed of the packings, the removal and the bootstrap.
+    method : {"removal", "contraction"}
+        How the lower fractions are made (see the module docstring).
+
+    Returns
+    -------
+    PortholeCurve
+        k(rho) at :data:`DEFAULT_RHO` (those below the dense packing's fraction) and the dense
+        packing itself; arrays of shape (m,).
 
     Examples
     --------

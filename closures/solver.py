@@ -63,6 +63,10 @@ CFL_LIMIT = {1: 1.0, 2: 0.5}
 positive to 1/2 (measured break points are in docs/solver.md)."""
 
 PROBLEMS = ("plane", "heap")
+MAX_CELLS = 10**8
+"""The most cells a :class:`Grid` takes (each cell's state and work arrays: ~1 GB per 10^7)."""
+MAX_SAVES = 10**7
+"""The most states a :class:`Controller` saves (the saved states are held in memory)."""
 
 _OK, _MAX_STEPS, _NONFINITE, _NEGATIVE, _DT_UNDERFLOW = 0, 1, 2, 3, 4
 
@@ -74,6 +78,20 @@ _OK, _MAX_STEPS, _NONFINITE, _NEGATIVE, _DT_UNDERFLOW = 0, 1, 2, 3, 4
 @dataclass(frozen=True)
 class Grid:
     """A uniform 1D grid of ``cells`` finite volumes on [0, length_mm] along the incline.
+
+    Parameters
+    ----------
+    length_mm : float
+        Length L of the domain along the incline (mm), > 0: the period of the plane, the heap's
+        extent.
+    cells : int
+        Number of cells n, >= 8; the cell width is ``dx_mm = length_mm / cells`` and the centres
+        ``x_mm`` (shape (n,)) lie at (i + 1/2) dx.
+
+    Raises
+    ------
+    ClosureError
+        If either is out of range.
 
     Examples
     --------
@@ -88,8 +106,8 @@ class Grid:
     def __post_init__(self):
         if not (self.length_mm > 0 and np.isfinite(self.length_mm)):
             raise ClosureError(f"solver.length_mm = {self.length_mm} must be > 0")
-        if self.cells < 8:
-            raise ClosureError(f"solver.cells = {self.cells} must be >= 8")
+        if not 8 <= self.cells <= MAX_CELLS:
+            raise ClosureError(f"solver.cells = {self.cells} must be in [8, {MAX_CELLS}]")
 
     @property
     def dx_mm(self) -> float:
@@ -104,6 +122,17 @@ class Grid:
 @dataclass
 class State:
     """The unknowns: layer thickness R and bed height H per cell (mm), at time t (s).
+
+    Mutable: :meth:`Solver.advance` updates the arrays and ``t_s`` in place.
+
+    Parameters
+    ----------
+    R_mm : np.ndarray, shape (n,)
+        Layer thickness normal to the bed in each cell (mm), >= 0.
+    H_mm : np.ndarray, shape (n,)
+        Bed height normal to the mean incline in each cell (mm).
+    t_s : float
+        Time (s).
 
     Examples
     --------
@@ -129,9 +158,20 @@ class State:
 class Scheme:
     """Discretisation settings.
 
-    order : 1 (upwind, Euler, Lie splitting) or 2 (MUSCL, SSP-RK2, Strang splitting).
-    limiter : slope limiter of the order-2 reconstruction: "minmod", "vanleer" or "mc".
-    cfl : Courant number, 0 < cfl <= CFL_LIMIT[order].
+    Parameters
+    ----------
+    order : {1, 2}
+        1 (upwind, Euler, Lie splitting) or 2 (MUSCL, SSP-RK2, Strang splitting; the default).
+    limiter : {"minmod", "vanleer", "mc"}
+        Slope limiter of the order-2 reconstruction (ignored by order 1).
+    cfl : float
+        Courant number (1), 0 < cfl <= ``CFL_LIMIT[order]`` (1 for order 1, 1/2 for order 2);
+        default 0.45.
+
+    Raises
+    ------
+    ClosureError
+        If a setting is out of range (a cfl beyond what the order holds included).
 
     Examples
     --------
@@ -166,8 +206,22 @@ class Scheme:
 class Problem:
     """Boundary data: "plane" (periodic) or "heap" (inflow q_in at x = 0, free outflow at x = L).
 
-    theta0_deg : the mean incline (deg).  q_in_mm2_per_s : the heap's feed.  H_foot_mm : the rigid
-    bed height beyond the heap's outflow (used by the downhill bed slope of the last two cells).
+    Parameters
+    ----------
+    kind : {"plane", "heap"}
+        The periodic plane or the open heap.
+    theta0_deg : float
+        The mean incline theta0 (deg), in (-90, 90).
+    q_in_mm2_per_s : float
+        The heap's feed at x = 0, a flow rate per unit width (mm^2/s), >= 0; unused on the plane.
+    H_foot_mm : float
+        The rigid bed height beyond the heap's outflow (mm), used by the downhill bed slope of
+        the last two cells.
+
+    Raises
+    ------
+    ClosureError
+        If a value is out of range.
 
     Examples
     --------
@@ -529,9 +583,8 @@ def advance_kernel(kind: int):
 
     The paper's closure (bonamy, coulomb: KIND_RICCATI) gets a kernel compiled with the kind as a
     constant: dispatching on the kind at run time inside the cell loops stops LLVM from vectorising
-    them (measured: 3 ns/cell for the transport step with a constant kind, 30 ns with a run-time
-    one).  The other models share one kernel that dispatches at run time (about twice slower, and
-    one compilation instead of four).
+    them, and the transport step becomes much slower.  The other models share one kernel
+    that dispatches at run time (slower, but one compilation instead of four).
     """
     if kind == KIND_RICCATI:
         return _advance_riccati
@@ -555,6 +608,24 @@ def new_stats() -> np.ndarray:
 @dataclass(frozen=True)
 class Solver:
     """Advances a :class:`State` with one closure model, scheme and problem on one grid.
+
+    Parameters
+    ----------
+    model : ClosureModel
+        The closure (flux and exchange laws; :mod:`closures.models`).
+    grid : Grid
+        The cells (n of them).
+    problem : Problem
+        The boundary data.
+    scheme : Scheme
+        The discretisation (default ``Scheme()``: order 2, minmod, cfl 0.45).
+    manufactured : Manufactured or None
+        A manufactured solution whose source terms are added (verification; periodic plane only).
+
+    Raises
+    ------
+    ClosureError
+        A manufactured solution on the heap.
 
     Examples
     --------
@@ -621,12 +692,32 @@ class Solver:
 
 @dataclass(frozen=True)
 class Solution:
-    """Saved states of a run.
+    """Saved states of a run (made by :meth:`Controller.run`): n cells, m saved times.
 
-    x_mm (n,), t_s (m,), R_mm and H_mm (m, n); steps, dt_min_s; mass_drift_rel (the largest
-    |integral (R + H) dx - initial - net boundary inflow| over the saved times / initial integral R dx;
-    on a dry start, / the largest integral R dx saved); inflow_mm2, outflow_mm2 (m,): boundary fluxes
-    integrated up to each saved time; scheme, order; rejected_steps (retaken with a smaller dt).
+    Attributes
+    ----------
+    x_mm : np.ndarray, shape (n,)
+        Cell centres (mm).
+    t_s : np.ndarray, shape (m,)
+        Saved times, from 0 to t_end (s).
+    R_mm, H_mm : np.ndarray, shape (m, n)
+        Layer thickness and bed height at each saved time (mm).
+    steps : int
+        Time steps taken.
+    dt_min_s : float
+        Smallest CFL time step (s; steps cut to land on an output time excluded; 0 if none).
+    mass_drift_rel : float
+        The largest |integral (R + H) dx - initial - net boundary inflow| over the saved times,
+        relative to the initial integral R dx (on a dry start, to the largest integral R dx
+        saved) (1).
+    inflow_mm2, outflow_mm2 : np.ndarray, shape (m,)
+        Boundary fluxes integrated from 0 to each saved time (mm^2; 0 on the plane).
+    scheme : str
+        The scheme's description (:attr:`Scheme.name`).
+    order : int
+        The scheme's order, 1 or 2.
+    rejected_steps : int
+        Steps retaken with a smaller dt (the exchange raised V beyond the positivity bound).
 
     Examples
     --------
@@ -660,6 +751,24 @@ class Solution:
 class Controller:
     """Runs a solver from an initial state to t_end, saving every save_every_s (default t_end / 100).
 
+    Parameters
+    ----------
+    solver : Solver
+        What to advance.
+    t_end_s : float
+        End time (s), > 0; the run starts at t = 0.
+    save_every_s : float or None
+        Interval between saved states (s), in (0, t_end_s]; None saves 101 states, every
+        t_end_s / 100.  t_end_s is always saved last.
+    max_steps : int
+        Most time steps of the whole run, >= 1; running out raises
+        :class:`~closures.exceptions.SolverError`.
+
+    Raises
+    ------
+    ClosureError
+        If a setting is out of range.
+
     Examples
     --------
     >>> import numpy as np
@@ -680,6 +789,10 @@ class Controller:
             raise ClosureError(f"solver.t_end_s = {self.t_end_s} must be > 0")
         if self.save_every_s is not None and not (0 < self.save_every_s <= self.t_end_s):
             raise ClosureError(f"solver.save_every_s = {self.save_every_s} must be in (0, t_end_s]")
+        every = self.save_every_s or self.t_end_s / 100.0
+        if not self.t_end_s / every <= MAX_SAVES:
+            raise ClosureError(f"solver.save_every_s = {self.save_every_s} saves {self.t_end_s / every:.3g} states, "
+                               f"more than {MAX_SAVES}")
         if self.max_steps < 1:
             raise ClosureError(f"solver.max_steps = {self.max_steps} must be >= 1")
 

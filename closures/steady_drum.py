@@ -418,6 +418,11 @@ def _check_feeds_at_p(model: ClosureModel) -> None:
             "R = 0 (the steady slope tends to 90 deg there): the model has no thin-layer steady drum")
 
 
+MAX_POINTS = 10**7
+"""The most points :func:`solve_steady_drum` takes (about 1 GB of arrays): far finer than any
+measurement, and a bound on its memory."""
+
+
 def solve_steady_drum(model: ClosureModel, omega_rpm: float, diameter_mm: float = 450.0,
                       fill: float = 0.5, n_points: int = 2001, *, coupling: str = "momentum") -> SteadyDrum:
     """Predict the steady drum for a closure model.
@@ -462,8 +467,8 @@ def solve_steady_drum(model: ClosureModel, omega_rpm: float, diameter_mm: float 
         raise ClosureError(f"drum.diameter_mm = {diameter_mm} must be > 0")
     if not (0.0 < fill < 1.0):
         raise ClosureError(f"drum.fill = {fill} must be in (0, 1)")
-    if int(n_points) != n_points or n_points < 11:
-        raise ClosureError(f"drum.n_points = {n_points} must be an integer >= 11")
+    if not np.isfinite(n_points) or int(n_points) != n_points or not 11 <= n_points <= MAX_POINTS:
+        raise ClosureError(f"drum.n_points = {n_points} must be an integer in [11, {MAX_POINTS}]")
     n = int(n_points)
     _check_feeds_at_p(model)
     kw = _kappa(model, coupling) * omega_rpm * math.pi / 30.0

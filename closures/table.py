@@ -30,6 +30,22 @@ class Estimate:
     """A combined estimate: ``value`` with its 95 % half-width ``ci95`` (the value's units), from
     ``n_runs`` runs whose scatter about the mean is ``birge`` = sqrt(chi^2 / dof) (1 for one run).
 
+    Made by :func:`combine`; the units are those of the quantity estimated (the name it is
+    stored under says them, e.g. ``gamma_dot_per_s`` in 1/s).
+
+    Attributes
+    ----------
+    value : float
+        The inverse-variance weighted mean of the runs (NaN when no run had an estimate).
+    ci95 : float
+        Its 95 % half-width, widened by ``birge`` when the runs scatter (same units; NaN when no
+        run had an estimate).
+    n_runs : int
+        Runs with a finite estimate and interval.
+    birge : float
+        The Birge ratio sqrt(chi^2 / dof) of the runs about the mean, at least 1 (1 for a single
+        run) (1).
+
     Examples
     --------
     >>> e = combine([1.0, 1.2], [0.2, 0.2])
@@ -115,6 +131,33 @@ def drum_centre(X_mm, H_mm, theta_deg, R_mm, omega_rpm: float) -> tuple[float, f
 @dataclass(frozen=True)
 class ClosureTable:
     """The campaign's closures: combined scalars, one row per run, F1(theta) rows, measured profiles.
+
+    Made by :func:`build_table`.
+
+    Attributes
+    ----------
+    scalars : dict of str to Estimate
+        The combined closure scalars, keyed by name with units in the name (every name of
+        ``TABLE_SCALARS``: gamma_dot_per_s (1/s), lambda_creep_mm (mm), p_a_per_s, p_b_per_s
+        (1/s), mu, mu_fitted_p (1), eta_per_m, eta_fitted_p_per_m (1/m), F2_per_mm_per_s
+        (1/(mm s)); NaN with n_runs = 0 where no run measured it).
+    runs : pandas.DataFrame
+        One row per run (the :attr:`RunRecord.row` of each, columns as there).
+    F1F2 : pandas.DataFrame
+        The drum runs' F1(theta), F2 rows: theta_deg, F1_mm_per_s, F2_per_mm_per_s with their
+        ``_ci95``, omega_rpm (no rows without drum runs).
+    profiles : pandas.DataFrame
+        The drum runs' measured profiles (x_mm, X_mm, H_mm, theta_deg, R_mm, omega_rpm), one after
+        the other; empty without drum runs.
+    gamma_dot_vs_R : tuple of float
+        Slope of gamma_dot against R over the slice runs and its 95 % half-width (1/(s mm));
+        NaN with fewer than three slice runs.
+    gamma_dot_vs_theta : tuple of float
+        Slope of gamma_dot against theta and its 95 % half-width (1/(s deg)); NaN likewise.
+    best : str
+        The flux scenario the drum runs favour: "a", "b" or "undecided".
+    sources : tuple of str
+        The path of each run's output, in order.
 
     Examples
     --------

@@ -208,7 +208,7 @@ def _runs(frames: np.ndarray, window: int) -> Iterable[np.ndarray]:
 
 
 def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min_length: int = 5,
-         tolerance: float | None = None) -> "pd.DataFrame":
+         tolerance: float | None = None, join_windows: bool = True) -> "pd.DataFrame":
     """Link located features into tracks, window by window, with the paper's predictive linker.
 
     The frames are cut into disjoint windows of ``window`` frames (frames ``0..window-1``,
@@ -216,9 +216,13 @@ def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min
     candidate within ``search_range`` is confirmed by a feature near its extrapolation two frames
     on, and a track continues to the single feature within ``tolerance`` of the position its last
     displacement predicts; an ambiguous or missing feature ends it (see
-    :mod:`pipeline.slice.link`).  Tracks do not continue across windows (nor across a missing
-    frame): each (window, track) gets its own particle number.  Tracks shorter than
-    ``min_length`` frames are dropped, with the features no track took.
+    :mod:`pipeline.slice.link`).  Tracks shorter than ``min_length`` frames are dropped, with
+    the features no track took.  With ``join_windows`` (the default) a track that reaches the last
+    frame of its window continues into the next window's track that starts where its last
+    displacement predicts (within ``tolerance``, and only where that pairing is one to one), so
+    that a particle keeps its number across windows and ``trackpy.compute_drift`` sees every
+    frame-to-frame step; with ``join_windows=False`` each (window, track) is a particle of its own,
+    as the slice analysis counts them.  Tracks never continue across a missing frame.
 
     Parameters
     ----------
@@ -236,6 +240,8 @@ def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min
     tolerance : float, optional
         Largest distance (px) from the predicted position; default ``search_range / 3`` (the
         scene's d / 6 beside its d / 2).
+    join_windows : bool
+        Continue particles across window boundaries where the continuation is unambiguous.
 
     Returns
     -------
@@ -256,10 +262,12 @@ def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min
     ...                          "y": np.tile([10.0, 30.0, 20.0], 20)})
     >>> t = pipeline.link(features, search_range=4)
     >>> t["particle"].nunique(), t.groupby("particle").size().tolist()
-    (6, [10, 10, 10, 10, 10, 10])
+    (3, [20, 20, 20])
     >>> import trackpy
     >>> trackpy.compute_drift(t).loc[19].round(2).tolist()
-    [0.0, 27.0]
+    [0.0, 28.5]
+    >>> pipeline.link(features, search_range=4, join_windows=False)["particle"].nunique()
+    6
     """
     import pandas as pd
 
@@ -287,7 +295,7 @@ def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min
     uniq, start = np.unique(fs, return_index=True)
     stop = np.append(start[1:], fs.size)
     where = {int(f): (int(a), int(b)) for f, a, b in zip(uniq, start, stop)}
-    rows, pids = [], []
+    rows, pids, ends = [], [], []
     next_id = 0
     for run in _runs(uniq, int(window)):
         if run.size < settings.min_length:
@@ -301,14 +309,58 @@ def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min
         firsts = np.array([a for a, _ in spans])
         rows.append(order[firsts[j] + members[tid, j]])
         pids.append(next_id + tid)
+        ends.append(_track_ends(members, firsts, run, xy, next_id))
         next_id += members.shape[0]
     if rows:
         take, pid = np.concatenate(rows), np.concatenate(pids)
+        if join_windows:
+            pid = _join_across_windows(pid, ends, settings.tolerance_px, next_id)
     else:
         take, pid = np.zeros(0, np.int64), np.zeros(0, np.int64)
     out = df.iloc[take].copy()
     out["particle"] = pid.astype(np.int64)
     return out.sort_values(["frame", "particle"], kind="stable").reset_index(drop=True)
+
+
+def _track_ends(members: np.ndarray, firsts: np.ndarray, run: np.ndarray, xy: np.ndarray, first_id: int) -> dict:
+    """Where one window's tracks start and end: the particle ids of the tracks through its first
+    frame with their positions there, and of those through its last two frames with the position
+    their last displacement predicts one frame on."""
+    at = lambda tids, j: xy[firsts[j] + members[tids, j]]
+    start = np.flatnonzero(members[:, 0] >= 0)
+    end = np.flatnonzero((members[:, -1] >= 0) & (members[:, -2] >= 0))
+    last = at(end, members.shape[1] - 1)
+    return {"first_frame": int(run[0]), "last_frame": int(run[-1]),
+            "start_ids": first_id + start, "start_xy": at(start, 0),
+            "end_ids": first_id + end, "end_predicted": 2 * last - at(end, members.shape[1] - 2)}
+
+
+def _join_across_windows(pid: np.ndarray, ends: list[dict], tolerance_px: float, n_ids: int) -> np.ndarray:
+    """``pid`` with the tracks continued across window boundaries renumbered as one particle.
+
+    A track ending at the last frame of a window is continued by the track of the next window
+    (starting one frame later) whose first position lies within ``tolerance_px`` of the predicted
+    one, where that pair is each other's only candidate, the paper's rule for refusing ambiguity.
+    Particles are numbered again from 0 in order of their first appearance."""
+    from scipy.spatial import cKDTree
+
+    parent = np.arange(n_ids)
+    for a, b in zip(ends[:-1], ends[1:]):
+        if b["first_frame"] != a["last_frame"] + 1 or not len(a["end_ids"]) or not len(b["start_ids"]):
+            continue
+        near = cKDTree(b["start_xy"]).query_ball_point(a["end_predicted"], tolerance_px)
+        claims = np.bincount(np.concatenate([np.asarray(c, np.int64) for c in near] + [np.zeros(0, np.int64)]),
+                             minlength=len(b["start_ids"]))
+        for i, cands in enumerate(near):
+            if len(cands) == 1 and claims[cands[0]] == 1:
+                parent[b["start_ids"][cands[0]]] = parent[a["end_ids"][i]]
+    # windows are visited in order, so a parent is always final before its children point to it
+    root = parent[pid]
+    _, renumbered = np.unique(root, return_inverse=True)
+    first_seen = np.full(renumbered.max() + 1, len(root))
+    np.minimum.at(first_seen, renumbered, np.arange(len(root)))
+    rank = np.argsort(np.argsort(first_seen))
+    return rank[renumbered].astype(np.int64)
 
 
 def run_scene(scene: "Scene | str | Path", out: str | Path | None = None, *, force: bool = False,

@@ -16,6 +16,18 @@ class InputError(Exception):
     """
 
 
+class StorageError(InputError):
+    """An output could not be written because of its storage: full, read-only, not permitted.
+
+    ``errno`` is the operating system's error number, so that a caller can tell a fault that every
+    other output would share (a full disk stops a whole batch) from one of this output alone.
+    """
+
+    def __init__(self, message: str, errno: int):
+        super().__init__(message)
+        self.errno = errno
+
+
 class ConfigError(InputError):
     """A scene, solver or campaign config is wrong; the message names the key."""
 

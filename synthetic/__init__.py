@@ -8,7 +8,9 @@
 * :func:`render_independent_slice` and :func:`render_independent_drum` are a second renderer,
   written from the physical description alone, to catch errors the first might share with the
   analysis;
-* :func:`campaign_docs` and :data:`TRUE_CLOSURE` give the demo campaign's scenes.
+* :func:`campaign_docs` and :data:`TRUE_CLOSURE` give the demo campaign's scenes (and its true
+  closure: :class:`closures.Bonamy` parameters); :data:`DEFAULT_SLICE` is the paper's elementary
+  slice as a scene document (:mod:`synthetic.demo_scenes`).
 
 Nothing here imports the analysis pipeline.  The names are imported on first use.
 

@@ -4,6 +4,11 @@ steady drum's centre and a half-drum movie with the curved interface of the true
 The true closure is the paper's (eq. 21 with p fitted in the drum, p = 14 1/s); the slice of each
 Omega takes its slope and thickness from the steady drum this closure predicts
 (:func:`closures.solve_steady_drum`), so the drum fits of a campaign can be checked against it.
+
+* :data:`DEFAULT_SLICE`: the paper's elementary slice, a scene document;
+* :data:`TRUE_CLOSURE`: the campaign's true closure (:class:`closures.Bonamy` parameters);
+* :data:`CAMPAIGN_RPM`: the campaign's rotation speeds (rpm);
+* :func:`campaign_docs`: the slice and drum scene documents of one Omega.
 """
 from __future__ import annotations
 
@@ -16,8 +21,9 @@ DEFAULT_SLICE = {
     "render": {"seed": 1, "n_frames": 300, "theta_deg": 35.0, "gamma_dot_per_s": 34.0, "R_mm": 12.0,
                "lambda_creep_mm": 7.6},
 }
-"""The paper's elementary slice (gamma_dot = 34 1/s, theta = 35 deg, R = 12 mm, lambda_creep = 7.6 mm),
-300 frames at 1 kHz."""
+"""The paper's elementary slice as scene TOML data (gamma_dot = 34 1/s, theta = 35 deg, R = 12 mm,
+lambda_creep = 7.6 mm, porthole factor 1.61), 300 frames at 1 kHz and 0.227 mm/px; a ``[render]``
+table for :func:`synthetic.render_movie`."""
 
 TRUE_CLOSURE = {"gamma_dot_per_s": 34.0, "p_per_s": 14.0, "mu": 0.4348, "eta_per_m": 10.0}
 """The campaign's true closure: :class:`closures.Bonamy` parameters (1/s, 1, 1/m)."""

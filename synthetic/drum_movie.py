@@ -56,6 +56,55 @@ THETA_FLOOR_B_DEG = 3.0  # law (b) is singular at theta <= 0: sin(theta) is floo
 class DrumRender:
     """The ``[render]`` table of a drum scene: the model and the camera.
 
+    The parameters are keyword-only; their names are the ``[render]`` keys, and a value out of
+    range raises :class:`~synthetic.movie.RenderError`.  Lengths in the drum are in mm, in the
+    image in px; grey levels are those of an 8-bit frame.
+
+    Parameters
+    ----------
+    interface : {"straight", "curved"}
+        A straight chord, or the curved interface of the steady slope law; default "straight".
+    scenario : {"a", "b"}
+        The closure of the thickness: a (q = p R^2) or b (q = p R^2 sqrt(sin theta)); default "a".
+    p_per_s : float
+        Closure coefficient p (1/s), > 0; default 14.
+    theta_deg : float
+        Slope of the straight chord (deg), in (0, 80); default 31.
+    r0_mm : float
+        Distance of the straight chord below the axis (mm), >= 0; default 5.
+    fill : float
+        Fill fraction of the drum for the curved interface (1), in (0, 1); default 0.5.
+    mu : float
+        Basal friction coefficient of the slope law (1), >= 0; default 0.4348 (tan 23.5 deg).
+    eta_per_m : float
+        Sidewall friction coefficient eta of the slope law (1/m), >= 0; default 10.
+    gamma_dot_per_s : float
+        Shear rate of the slope law (1/s), > 0; written to ``[closure]`` of the scene; default 34.
+    half : {"left", "right", "both"}
+        The half filmed; "both" renders two views; default "right".
+    width_px, height_px : int
+        Frame size (px), >= 16; default 480 x 400.
+    n_frames : int
+        Number of frames, >= 2; default 512.
+    seed : int
+        Random seed (packing, injection, noise), >= 0; default 0.
+    left_centre_px, right_centre_px : tuple of float or None
+        Drum axis in the left and right views, [COL, ROW] (px); None frames the layer.
+    highlight_sigma_px : float
+        Gaussian width of a bead highlight (px), in (0, 1.6]; default 1.
+    brightness : float
+        Peak grey level of a highlight, in (0, 255]; default 170.
+    glow : float
+        Amplitude of the faint bead body relative to the highlight (1), in [0, 1]; default 0.12.
+    noise_grey : float
+        Camera read noise RMS (grey levels), >= 0; default 2.
+    background_grey : float
+        Grey level of the empty drum, in [0, 255]; default 6.
+    rim_grey : float
+        Grey level outside the drum's disc (its frame), in [0, 255]; default 60.
+    substeps : int
+        RK2 sub-steps per frame for the flowing beads, >= 1; default 4.
+
     Examples
     --------
     >>> DrumRender(interface="curved").scenario
@@ -96,6 +145,27 @@ class DrumRender:
 @dataclass(frozen=True)
 class DrumTruth:
     """The model's profiles from P (top, x = 0) to Q, gravity frame, mm; S is the surface above X.
+
+    Made by :func:`model_truth`; every array has shape (n,), n the number of samples along the
+    interface, ordered from P downhill.  X is mirrored (X -> -X) for omega < 0.
+
+    Attributes
+    ----------
+    X_mm : np.ndarray, shape (n,)
+        Abscissa of the interface point, origin on the drum axis, X to the right (mm).
+    H_mm : np.ndarray, shape (n,)
+        Height of the interface point, Z up (mm).
+    S_mm : np.ndarray, shape (n,)
+        Height of the free surface above each X (mm); NaN where the surface does not reach it.
+    x_mm : np.ndarray, shape (n,)
+        Curvilinear coordinate along the interface, 0 at P, growing downhill (mm).
+    R_mm : np.ndarray, shape (n,)
+        Layer thickness normal to the interface (mm).
+    theta_deg : np.ndarray, shape (n,)
+        Downhill slope of the interface (deg, > 0 where the layer flows down, for either sign of
+        omega).
+    q_mm2_per_s : np.ndarray, shape (n,)
+        Flow rate per unit width, (|Omega|/2)(L^2 - X^2 - H^2) (mm^2/s).
 
     Examples
     --------
@@ -179,6 +249,28 @@ def model_truth(r: DrumRender, omega_rpm: float, diameter_mm: float, n_points: i
 
     For omega < 0 the scene is mirrored (X -> -X); ``theta_deg`` keeps the canonical sign (the
     downhill slope of the layer, > 0 where it flows down).
+
+    Parameters
+    ----------
+    r : DrumRender
+        The model: interface, scenario, p and, for the curved interface, the slope law.
+    omega_rpm : float
+        Rotation speed (rpm, signed: > 0 the right side rises; < 0 mirrors the scene).
+    diameter_mm : float
+        Drum diameter (mm).
+    n_points : int
+        Samples along the interface.
+
+    Returns
+    -------
+    DrumTruth
+        The profiles X, H, S, x, R (mm), theta (deg) and q (mm^2/s) from P to Q, each of shape
+        (n_points,).
+
+    Raises
+    ------
+    RenderError
+        If the straight chord lies outside the drum (``r0_mm`` >= the radius).
 
     Examples
     --------
@@ -448,6 +540,19 @@ def render(doc: dict, out_dir: Path, *, force: bool = False, progress: bool = Fa
         in, ``[closure] gamma_dot_per_s`` from the model) and ``truth.h5``.
     force : bool
         Replace frames already in the output folders.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    Path
+        ``out_dir/scene.toml``, ready for ``drumflow run``.
+
+    Raises
+    ------
+    RenderError
+        If the scene is not a drum, lacks a required key or ``drum.omega_rpm`` (or it is 0), a
+        ``[render]`` value is unknown or out of range, or frames exist and ``force`` is False.
 
     Examples
     --------

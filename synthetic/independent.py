@@ -701,6 +701,69 @@ def render_independent_slice(out_dir: Path, *, seed: int = 0, n_frames: int = 20
     wide with tops at z = 0, -d, ...); root attrs of the parameters. A bead that wraps around the
     periodic box gets a new id. Returns ``out_dir``.
 
+    Parameters
+    ----------
+    out_dir : Path
+        The movie folder (created if needed).
+    seed : int
+        Random seed (packing, dynamics, brightness, noise).
+    n_frames : int
+        Frames to render, >= 2.
+    theta_deg : float
+        Slope of the flow below the horizontal (deg), in (0, 90).
+    flow_direction : {1, -1}
+        +1: the flow goes towards increasing column; -1 the other way.
+    gamma_dot_per_s : float
+        Shear rate in the layer (1/s), > 0.
+    R_mm : float
+        Layer thickness R (mm), > 1.5 d.
+    lambda_creep_mm : float
+        Creep decay length below the layer (mm), > 0.
+    v_creep_mm_per_s : float
+        Creep velocity v_c at z = -R (mm/s), >= 0.
+    fps : float
+        Frame rate (Hz), > 0.
+    pixel_size_mm : float
+        Size of one pixel on the glass (mm/px), > 0.
+    diameter_mm : float
+        Bead diameter d (mm), > 0.
+    width_px, height_px : int
+        Frame size (px), >= 16 each.
+    noise : float
+        Camera read noise RMS (grey levels), >= 0.
+    gap_mm : float
+        Gap e between the glass plates (mm), in [d, 3 d).
+    phi_layer, phi_bed : float
+        Volume fractions of the flowing layer and of the bed (1), 0 < phi_layer < phi_bed <= 0.56.
+    fluctuation : float
+        RMS velocity fluctuation in the layer in units of gamma_dot d (1), >= 0.
+    hop_rate_per_s : float
+        Rate at which a layer bead hops to the mirror depth (1/s), >= 0.
+    shutter_s : float
+        Exposure time (s), in [0, 1 / fps).
+    warmup_s : float
+        Simulated time before the first frame, for the collisions to reach their steady state
+        (s), >= 0.
+    centre_z_mm : float or None
+        Height z of the frame centre (mm, from the free surface); None: -(R + d).
+    look : BeadLook
+        How a bead looks (highlight sizes, amplitudes in grey levels).
+    camera : CameraModel
+        Sensor and lighting (bias, glare, illumination, shot noise, supersampling).
+    force : bool
+        Replace a movie already in ``out_dir``.
+
+    Returns
+    -------
+    Path
+        ``out_dir``, holding ``frames/``, ``scene.toml`` and ``truth.h5``.
+
+    Raises
+    ------
+    RenderError
+        If a parameter is out of range, the free surface falls out of view, or ``out_dir``
+        already holds a movie and ``force`` is False.
+
     Examples
     --------
     >>> import tempfile
@@ -1571,6 +1634,68 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
     grid of X across the view (NaN where undefined; S is the top of the centres' region, the
     surface of the continuum with q = p_eff R^2; S_top adds d/2 along the normal); root attrs of
     the parameters, r0_mm, l_mm, R_max_mm, p_eff_per_s, centre_px. Returns ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : Path
+        The movie folder (created if needed).
+    seed : int
+        Random seed (packing, brightness, noise).
+    n_frames : int
+        Frames to render, >= 2.
+    omega_rpm : float
+        Rotation speed (rpm, signed: > 0 the right side rises), 0 < |omega_rpm| <= 30.
+    p_per_s : float
+        Flux coefficient p in q = p_eff R^2 (1/s), > 0.
+    scenario : {"a", "b"}
+        p_eff = p (a) or p sqrt(sin theta) (b).
+    half : {"left", "right"}
+        The half of the drum filmed.
+    r0_mm : float or None
+        Distance of the interface below the axis (mm; for the arc, at its middle M); None fills
+        half the drum's area.
+    theta_deg : float
+        Slope of the chord, or of the arc at its middle (deg), in (0, 80).
+    diameter_mm : float
+        Drum diameter 2 L (mm), > 20 bead diameters.
+    gap_mm : float
+        Gap e between the plates (mm), in [d, 3 d).
+    bead_diameter_mm : float
+        Bead diameter d (mm).
+    fps : float
+        Frame rate (Hz), > 0.
+    pixel_size_mm : float
+        Size of one pixel on the glass (mm/px), > 0.
+    width_px, height_px : int
+        Frame size (px), >= 16 each.
+    phi : float
+        Volume fraction of the packing, layer included (1), in (0, 0.56].
+    noise : float
+        Camera read noise RMS (grey levels), >= 0.
+    shutter_s : float
+        Exposure time (s), in [0, 1 / fps).
+    interface : {"chord", "arc"}
+        A straight chord or a circular arc sagging down.
+    arc_radius_mm : float
+        Radius of the arc (mm), >= L; used with ``interface="arc"``.
+    look : BeadLook
+        How a bead looks (highlight sizes, amplitudes in grey levels).
+    camera : CameraModel
+        Sensor and lighting (bias, glare, illumination, shot noise, supersampling).
+    force : bool
+        Replace a movie already in ``out_dir``.
+
+    Returns
+    -------
+    Path
+        ``out_dir``, holding ``frames/``, ``scene.toml`` and ``truth.h5``.
+
+    Raises
+    ------
+    RenderError
+        If a parameter is out of range, the geometry cannot be built (no half filling, slopes
+        outside (5, 85) deg for an arc), or ``out_dir`` already holds a movie and ``force`` is
+        False.
 
     Examples
     --------

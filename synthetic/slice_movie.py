@@ -44,6 +44,66 @@ from synthetic.spots import camera, draw_spots, illumination_field
 class SliceRender:
     """The ``[render]`` table of a slice scene: the model and the camera.
 
+    The parameters are keyword-only; their names are the ``[render]`` keys, and a value out of
+    range raises :class:`~synthetic.movie.RenderError`.  Lengths on the glass are in mm, in the
+    image in px; grey levels are those of an 8-bit frame.
+
+    Parameters
+    ----------
+    seed : int
+        Random seed (packing, fluctuations, hops, noise), >= 0; default 0.
+    n_frames : int
+        Frames to render, >= 1 (a run needs at least two); default 300.
+    width_px, height_px : int
+        Frame size (px), >= 32; default 480 x 234.
+    theta_deg : float
+        Slope of the layer (deg), in [0, 80]; default 35.
+    flow_direction : {1, -1}
+        +1: the flow goes towards increasing column; -1 the other way.
+    gamma_dot_per_s : float
+        Shear rate in the layer (1/s), > 0; default 34.
+    R_mm : float
+        Layer thickness R (mm), > 0; default 12.
+    lambda_creep_mm : float
+        Creep decay length below the layer (mm), > 0; default 7.6.
+    v_creep_mm_per_s : float
+        Creep velocity v_c at the interface z = -R (mm/s), >= 0; default 3.
+    surface_row_px : float
+        Image row (px) where the free surface crosses the centre column; default 80.
+    layer_row_spacing_d : float
+        Row spacing in the layer (bead diameters), >= 0.87; default 1.1.
+    layer_gap_d, bed_gap_d : float
+        Mean extra gap between front beads of a layer row and of a bed row (bead diameters),
+        >= 0; defaults 0.25 and 0.04.
+    back_visible : float
+        Fraction of back beads seen through the glass (1), in [0, 1]; default 0.2.
+    fluct_mm_per_s : float
+        RMS velocity fluctuation at the surface (mm/s), >= 0; default 20.
+    fluct_frames : float
+        Correlation time of the fluctuations (frames), > 0; default 3.
+    hop_per_s : float
+        Rate at which a layer bead hops out of view (1/s), >= 0; default 4.
+    hidden_frames : float
+        Mean time a hopped bead stays hidden (frames), > 0; default 15.
+    peak_grey : float
+        Peak grey level of a front highlight, > 0; default 150.
+    back_brightness : float
+        Brightness of back highlights relative to front ones (1), in (0, 1]; default 0.6.
+    brightness_spread : float
+        Relative RMS spread of bead brightness (1), in [0, 0.5]; default 0.12.
+    sigma_px : float
+        Gaussian width of a front highlight (px), in (0.3, 3]; default 1.35.
+    background_grey : float
+        Dark background level (grey levels), >= 0; default 18.
+    illumination : float
+        Strength of the uneven illumination (relative), in [0, 0.8]; default 0.35.
+    noise_grey : float
+        Camera read noise RMS (grey levels), >= 0; default 2.
+    shutter_s : float
+        Exposure time (s), >= 0, over which highlights are motion-blurred; default 1e-4.
+    bit_depth : {8, 16}
+        PNG bit depth; default 8.
+
     Examples
     --------
     >>> p = SliceRender(R_mm=10.0)
@@ -184,8 +244,26 @@ def reflected_mean_mm(z_mm: np.ndarray, sigma_mm: np.ndarray, lid_mm: float) -> 
 class SliceMovie:
     """Frame-by-frame rendering of a slice movie (deterministic for a seed; memory flat).
 
-    Iterate to get ``(image, truth)`` per frame; ``truth`` is a dict of (n,) arrays ``id``,
-    ``x_px``, ``y_px``, ``visible``, ``front``, ``z_mm`` for every bead of the packing.
+    Iterate to get ``(image, truth)`` per frame: ``image`` is a (height_px, width_px) uint8 array
+    (uint16 for ``bit_depth = 16``); ``truth`` is a dict of (n,) arrays for every bead of the
+    packing: ``id`` (a bead that wraps around the periodic domain gets a new one), ``x_px``,
+    ``y_px`` (its centre in the image, px), ``visible`` (drawn in this frame), ``front`` (against
+    the glass) and ``z_mm`` (height from the free surface, negative into the pile, mm).
+
+    Parameters
+    ----------
+    p : SliceRender
+        The model and the camera.
+    fps : float
+        Frame rate (Hz).
+    pixel_size_mm : float
+        Size of one pixel on the glass (mm/px).
+    diameter_mm : float
+        Bead diameter d (mm).
+    omega_rpm : float or None
+        Drum rotation speed (rpm); with ``centre_px`` the bed turns rigidly about the axis.
+    centre_px : tuple of float or None
+        Drum axis in image pixels (column, row).
 
     Examples
     --------
@@ -309,6 +387,28 @@ def render(doc: dict, out_dir: Path, progress: bool = False) -> Path:
     and ``out_dir/truth.h5`` (``/beads`` columns frame, id, x_px, y_px, visible, front, z_mm; the
     model profile ``/profile/z_mm``, ``vx_mm_per_s``; attrs: every render parameter).  Returns the
     path of ``scene.toml``.
+
+    Parameters
+    ----------
+    doc : dict
+        Scene TOML data: ``[scene]`` with ``kind = "slice"``, ``fps`` (Hz) and ``pixel_size_mm``
+        (mm/px), ``[beads] diameter_mm`` (mm), optionally ``[drum]`` ``omega_rpm`` (rpm) and
+        ``centre_px`` (px), and a ``[render]`` table (:class:`SliceRender`).
+    out_dir : Path
+        The movie folder (created if needed; existing frames of the same names are overwritten).
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    Path
+        ``out_dir/scene.toml``, ready for ``drumflow run``.
+
+    Raises
+    ------
+    RenderError
+        If the scene is not a slice, lacks a required key, or a ``[render]`` value is unknown or
+        out of range.
 
     Examples
     --------

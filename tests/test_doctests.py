@@ -22,5 +22,5 @@ def test_every_public_name_is_documented_with_an_example():
     for name in pipeline.__all__:
         obj = getattr(pipeline, name)
         doc = obj.__doc__ or ""
-        assert "Examples" in doc or name == "Results", f"pipeline.{name} has no Examples section"
+        assert "Examples" in doc, f"pipeline.{name} has no Examples section"
         assert len(doc) > 200, f"pipeline.{name} is barely documented"

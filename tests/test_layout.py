@@ -159,8 +159,8 @@ OUTSIDE = [re.compile(p) for p in (r"\.\./" + "shared", r"/" + "work/", r"/" + "
 
 
 def tracked_text_files() -> list[Path]:
-    out = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True,
-                         text=True)
+    # the files git tracks (a clean clone's): a user's own outputs in the checkout are not the project's
+    out = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
     if out.returncode != 0:
         pytest.skip("not a git checkout")
     keep = {".py", ".md", ".toml", ".txt", ".cfg", ".ini", ""}

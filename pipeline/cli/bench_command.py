@@ -13,7 +13,7 @@ def register(sub, common) -> None:
     p.add_argument("--quick", action="store_true", help="small movies (under a minute)")
     p.add_argument("--out", default="bench_out", metavar="DIR",
                    help="folder for bench.csv, bench.png, bench.txt (default bench_out)")
-    p.add_argument("--only", nargs="*", metavar="STAGE",
+    p.add_argument("--only", nargs="+", metavar="STAGE",
                    help="run only these benchmarks: slice, drum, solver, end-to-end, memory")
     p.set_defaults(func=main)
 

@@ -8,10 +8,10 @@ import numpy as np
 
 
 def register(sub, common) -> None:
-    p = sub.add_parser("locate", parents=[common], help="locate bead centres in a directory of frames",
+    p = sub.add_parser("locate", parents=[common], help="locate bead centres in a movie (any frame source)",
                        description="Binarise each frame and locate the bead centres (sub-pixel); write /features "
                                    "(frame, x_px, y_px, mass, area_px) to OUT.h5.")
-    p.add_argument("frames", metavar="FRAMES", help="a directory of frames or a multipage TIFF")
+    p.add_argument("frames", metavar="FRAMES", help="a directory of images, a multipage TIFF, a .cine, a .mraw/.cih or a video file (.avi, .mp4, .mov, ...)")
     p.add_argument("--out", required=True, metavar="OUT.h5", help="output file")
     p.add_argument("--invert", action="store_true", help="dark particles on a bright background")
     p.add_argument("--size", type=float, default=None, metavar="PX", help="typical particle (blob) diameter in px (default 5)")

@@ -2,14 +2,19 @@
 
 Each command module has ``register(sub, common)``, which adds its parser and sets ``func`` to the
 function that runs it.  Bad input raises one of :data:`~pipeline.errors.USER_ERRORS`: its one line goes to
-stderr and the exit status is 2, without a traceback.
+stderr and the exit status is 2, without a traceback.  SIGTERM and SIGHUP stop a command as Ctrl-C
+does (a KeyboardInterrupt, so that temporary files are removed on the way out); the exit status is
+128 + the signal's number: 130 for Ctrl-C (SIGINT), 143 for SIGTERM, 129 for SIGHUP.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
+import signal
 import sys
+import threading
 
 from pipeline.errors import USER_ERRORS
 
@@ -63,6 +68,60 @@ def setup_logging(args: argparse.Namespace) -> None:
     log.setLevel(max(level, logging.DEBUG))
 
 
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+"""Signals handled as SIGINT is: they raise KeyboardInterrupt in the main thread."""
+
+_received: list[int] = []  # the stop signals received while the current command ran
+
+
+def _signals_received() -> list[int]:
+    """The list of stop signals received, kept in the importable module ``pipeline.cli.main`` (also
+    when this file runs as ``python -m pipeline.cli.main``, whose ``__main__`` is another copy), so
+    that the commands, which import it, read the same list."""
+    import pipeline.cli.main as importable
+
+    return importable._received
+
+
+def _on_stop_signal(signum, frame) -> None:
+    _signals_received().append(signum)
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def stop_signals_interrupt():
+    """While the block runs, SIGTERM and SIGHUP raise KeyboardInterrupt in the main thread, as
+    SIGINT does, so that every command cleans up after them as after Ctrl-C (no temporary file
+    left, worker processes stopped).  A signal that is ignored (SIGHUP under ``nohup``) stays
+    ignored; the previous handlers are restored after.  Outside the main thread it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {}
+    for sig in STOP_SIGNALS:
+        if signal.getsignal(sig) == signal.SIG_IGN:
+            continue
+        previous[sig] = signal.signal(sig, _on_stop_signal)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+
+def interrupted_status() -> int:
+    """The exit status of a command stopped by a signal: 128 + its number (130 for SIGINT)."""
+    received = _signals_received()
+    return 128 + int(received[-1] if received else signal.SIGINT)
+
+
+def interrupted_by() -> str:
+    """The name of the stop signal that ended the command, in brackets (``" (SIGTERM)"``), or an
+    empty string after Ctrl-C."""
+    received = _signals_received()
+    return f" ({signal.Signals(received[-1]).name})" if received else ""
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line ``argv`` (None: the process's own, ``sys.argv[1:]``); returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -72,14 +131,16 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     setup_logging(args)
+    _signals_received().clear()
     try:
-        status = args.func(args)
+        with stop_signals_interrupt():
+            status = args.func(args)
     except USER_ERRORS as exc:
         print(f"drumflow {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"drumflow {args.command}: interrupted; no partial output was left", file=sys.stderr)
-        return 130
+        print(f"drumflow {args.command}: interrupted{interrupted_by()}; no partial output was left", file=sys.stderr)
+        return interrupted_status()
     return int(status or 0)
 
 

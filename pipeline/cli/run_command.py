@@ -26,7 +26,8 @@ def register(sub, common) -> None:
     p.add_argument("--bead-diameter", type=float, metavar="MM", help="bead diameter (mm), for a bare directory of frames")
     p.add_argument("--invert", action="store_true", help="dark particles on a bright background")
     p.add_argument("--update", action="store_true",
-                   help="recompute only the stages whose inputs or settings changed since OUT.h5 was written")
+                   help="recompute only the stages whose inputs or settings changed since OUT.h5 was written, or whose "
+                        "stored data do not match their checksums (OUT.h5 must be an output of the same scene)")
     p.add_argument("--plan", action="store_true", help="print the stages that would run and why, and stop")
     p.set_defaults(func=main)
 
@@ -76,7 +77,7 @@ def main(args: argparse.Namespace) -> int:
         from pipeline.run.planner import format_plan, plan
 
         print(f"plan for {out} ({scene.scene.kind} scene{', update' if args.update and out.exists() else ''}):")
-        print(format_plan(plan(scene, out, args.update and out.exists())))
+        print(format_plan(plan(scene, out, args.update and out.exists(), force=args.force)))
         return 0
     summary = run_scene(scene, out, force=args.force, progress=progress_enabled(args), update=args.update)
     print(summary)

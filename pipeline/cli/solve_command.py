@@ -15,13 +15,12 @@ one HDF5 file (default: beside the config, named after it):
 from __future__ import annotations
 
 import logging
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.store.solve_output import write_closure_attrs, write_comparison, write_drum, write_solution
-from pipeline.store.writer import atomic_h5, check_target, write_root_attrs
 
 log = logging.getLogger("drumflow")
 
@@ -47,33 +46,83 @@ def default_output(config: str | Path) -> Path:
 
 
 def main(args) -> int:
-    from pipeline.config.solve import closure_attrs, load_solve_config, run_config
+    # imported here, not with the module: ``drumflow --help`` builds every command's parser
+    from pipeline.store.solve_output import write_closure_attrs, write_comparison, write_drum, write_solution
+    from pipeline.store.writer import check_target, write_root_attrs
+
+    from pipeline.config.solve import closure_attrs, estimated_steps, load_solve_config, run_config
 
     cfg = load_solve_config(args.config, args.overrides)
     out = Path(args.out) if args.out else default_output(args.config)
     check_target(out, args.force)  # refuse before computing
+    drum = cfg.solver.problem == "drum-steady"
+    if not drum:
+        log_estimate(cfg, estimated_steps(cfg))
     started = time.perf_counter()
     result = run_config(cfg)
     seconds = time.perf_counter() - started
-    drum = cfg.solver.problem == "drum-steady"
-    with atomic_h5(out, args.force) as f:
+    comparison = None
+    table = (cfg.doc.get("closure") or {}).get("from") if drum else None
+    if table:
+        comparison = compare_with_measurements(cfg, Path(table) if Path(table).is_absolute() else cfg.base / table)
+
+    def fill(f) -> None:
         write_root_attrs(f, config_text=cfg.text, config_hash=cfg.hash, source=str(args.config),
                          products=["drum" if drum else "solution", "closure"])
         write_closure_attrs(f.create_group("closure"), closure_attrs(cfg.closure))
         if drum:
             write_drum(f.create_group("drum"), result, seconds)
-            table = (cfg.doc.get("closure") or {}).get("from")
-            if table:
-                comparison = compare_with_measurements(cfg, Path(table) if Path(table).is_absolute() else cfg.base / table)
+            if comparison is not None:
                 write_comparison(f.create_group("comparison"), comparison)
-                for line in format_comparison(comparison):
-                    print(line)
         else:
             write_solution(f.create_group("solution"), result, cfg, seconds)
+
+    write_output(out, args.force, fill)
+    if comparison is not None:
+        for line in format_comparison(comparison):
+            print(line)
     for line in (summary_drum(result) if drum else summary_solution(result, cfg)):
         print(line)
     print(f"wrote {out} ({seconds:.2f} s)")
     return 0
+
+
+def log_estimate(cfg, steps: float) -> None:
+    """Say how long a long solve will take (at least), before it starts."""
+    from pipeline.config.budget import STEP_SECONDS_PER_CELL
+
+    seconds = steps * cfg.solver.cells * STEP_SECONDS_PER_CELL
+    if seconds > 60:
+        log.info("solve: at least ~%.2g time steps on %d cells, ~%.0f min", steps, cfg.solver.cells, seconds / 60)
+
+
+def write_output(out: Path, force: bool, fill) -> None:
+    """Build the HDF5 file in memory with ``fill(file)``, then write its bytes to ``out`` atomically.
+
+    The HDF5 library never writes to the disk itself, so a full disk or a folder that refuses the
+    file is a plain OS error: it becomes one line (:class:`~pipeline.errors.InputError`), and the
+    temporary file is removed, leaving any existing output as it was.
+    """
+    import io
+
+    import h5py
+
+    from pipeline.errors import InputError
+    from pipeline.store.writer import atomic_path
+
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
+        fill(f)
+    data = buf.getbuffer()
+    try:
+        with atomic_path(out, force) as tmp:
+            with open(tmp, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+    except OSError as exc:
+        reason = exc.strerror or (str(exc).splitlines() or [type(exc).__name__])[0]
+        raise InputError(f"{out}: could not write the output ({reason}); an existing file there is unchanged") from None
 
 
 def compare_with_measurements(cfg, table_path: Path):

@@ -18,32 +18,34 @@ class SceneSection:
     kind: str = opt(doc="slice or drum", choices=("slice", "drum"))
     frames: str = opt("frames", doc="directory of frames (natural sort of names), a multipage TIFF, "
                                      "or a camera file (.cine, .mraw/.cih, .avi)")
-    fps: float | None = opt(None, doc="camera frame rate (Hz); may be omitted when the camera file carries it", gt=0)
-    pixel_size_mm: float = opt(doc="size of one pixel on the glass (mm)", gt=0)
+    fps: float | None = opt(None, doc="camera frame rate (Hz); may be omitted when the camera file carries it", gt=0, max=1e8)
+    pixel_size_mm: float = opt(doc="size of one pixel on the glass (mm)", gt=0, max=1e3)
 
 
 @dataclass(frozen=True, kw_only=True)
 class BeadsSection:
-    diameter_mm: float = opt(doc="bead diameter d (mm)", gt=0)
-    porthole_factor: float | str = opt(1.61, doc="k = rho_real / rho_view, or \"auto\" (k(rho) from the packing simulation)")
+    diameter_mm: float = opt(doc="bead diameter d (mm)", gt=0, max=1e3)
+    porthole_factor: float | str = opt(1.61, doc="k = rho_real / rho_view, or \"auto\" (k(rho) from the packing simulation)",
+                                      gt=0, max=100)
 
 
 @dataclass(frozen=True, kw_only=True)
 class DrumSection:
-    gap_mm: float = opt(7.0, doc="gap between the glass plates (mm)", gt=0)
-    diameter_mm: float = opt(450.0, doc="drum diameter (mm)", gt=0)
-    omega_rpm: float | None = opt(None, doc="rotation speed (rpm); > 0: the right side rises")
-    centre_px: tuple[float, float] | None = opt(None, doc="drum axis in image pixels [COL, ROW]; may lie outside the frame")
+    gap_mm: float = opt(7.0, doc="gap between the glass plates (mm)", gt=0, max=1e3)
+    diameter_mm: float = opt(450.0, doc="drum diameter (mm)", gt=0, max=1e5)
+    omega_rpm: float | None = opt(None, doc="rotation speed (rpm); > 0: the right side rises", min=-1e4, max=1e4)
+    centre_px: tuple[float, float] | None = opt(None, doc="drum axis in image pixels [COL, ROW]; may lie outside the frame",
+                                                min=-1e7, max=1e7)
 
 
 @dataclass(frozen=True, kw_only=True)
 class BinariseSection:
     method: str = opt("auto", doc="auto (Otsu lowered to keep dim beads), otsu, fixed or adaptive",
                       choices=("auto", "otsu", "fixed", "adaptive"))
-    threshold: float | None = opt(None, doc="grey level for method = fixed (after background removal)", min=0)
+    threshold: float | None = opt(None, doc="grey level for method = fixed (after background removal)", min=0, max=1e6)
     invert: bool = opt(False, doc="dark particles on a bright background")
-    background_px: int = opt(0, doc="size of the background (top-hat) filter; 0 = 3 x the blob size", min=0)
-    block_px: int = opt(0, doc="adaptive method: neighbourhood size (odd); 0 = 4 x the blob size", min=0)
+    background_px: int = opt(0, doc="size of the background (top-hat) filter; 0 = 3 x the blob size", min=0, max=1024)
+    block_px: int = opt(0, doc="adaptive method: neighbourhood size (odd); 0 = 4 x the blob size", min=0, max=2048)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -51,28 +53,31 @@ class LocateSection:
     method: str = opt("auto", doc="centroid estimator: auto (gaussian below 8 px, disc from 8 px), binary, grey, "
                                   "gaussian, disc or trackpy",
                       choices=("auto", "binary", "grey", "gaussian", "disc", "trackpy"))
-    size_px: float = opt(5.0, doc="typical blob (highlight, particle) diameter (px)", gt=0)
-    min_area_px: int = opt(0, doc="smallest blob kept (px); 0 = size_px^2 / 10, at least 2", min=0)
-    max_area_px: int = opt(0, doc="largest blob kept (px); 0 = 4 size_px^2 (not applied by disc)", min=0)
+    size_px: float = opt(5.0, doc="typical blob (highlight, particle) diameter (px)", gt=0, max=300)
+    min_area_px: int = opt(0, doc="smallest blob kept (px); 0 = size_px^2 / 10, at least 2", min=0, max=10**8)
+    max_area_px: int = opt(0, doc="largest blob kept (px); 0 = 4 size_px^2 (not applied by disc)", min=0, max=10**8)
     noise_px: float = opt(1.0, doc="disc: width (sigma) of the Gaussian noise filter of the band-pass (px); 0 = none",
-                          min=0)
+                          min=0, max=100)
     crop: bool = opt(True, doc="locate only where the previous window had beads (+ 2 d): skip the empty area "
                                "above the free surface")
 
 
 @dataclass(frozen=True, kw_only=True)
 class TrackSection:
-    window: int = opt(10, doc="frames per disjoint tracking window", min=3)
-    min_length: int = opt(5, doc="shortest track kept (frames)", min=2)
-    stride: int = opt(1, doc="use one window in STRIDE", min=1)
-    search_px: float = opt(0.0, doc="largest displacement per frame (px); 0 = d/2 (the paper's f_s d/2)", min=0)
-    tolerance_px: float = opt(0.0, doc="largest distance from the predicted position (px); 0 = d/6", min=0)
+    window: int = opt(10, doc="frames per disjoint tracking window", min=3, max=10_000)
+    min_length: int = opt(5, doc="shortest track kept (frames)", min=2, max=10_000)
+    stride: int = opt(1, doc="use one window in STRIDE", min=1, max=10**6)
+    search_px: float = opt(0.0, doc="largest displacement per frame (px); 0 = d/2 (the paper's f_s d/2)", min=0,
+                           max=1e4)
+    tolerance_px: float = opt(0.0, doc="largest distance from the predicted position (px); 0 = d/6", min=0, max=1e4)
 
 
 @dataclass(frozen=True, kw_only=True)
 class ProfileSection:
-    layer_mm: float = opt(0.0, doc="layer width (mm); 0 = one bead diameter", min=0)
-    frame_fraction: float = opt(1.0, doc="fraction of the frames used for the profiles", gt=0, max=1)
+    layer_mm: float = opt(0.0, doc="layer width (mm); 0 = one bead diameter (narrower layers: see the memory budget)",
+                          min=0, max=1e4)
+    frame_fraction: float = opt(1.0, doc="fraction of the frames used for the profiles (one window in 10^6 at least)",
+                                min=1e-6, max=1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -84,29 +89,29 @@ class OutputSection:
 @dataclass(frozen=True, kw_only=True)
 class InterfacesSection:
     """Whole-drum interface extraction (section V); extended by the drum stage."""
-    burst_frames: int = opt(25, doc="frames per burst of differenced, binarised frames", min=2)
-    bursts: int = opt(20, doc="bursts averaged into H(X), S(X)", min=1)
-    lag_frames: int = opt(0, doc="frame i is compared with frame i - lag_frames; 0 = 8 x sqrt(3 rpm / |omega|) x fps / 250 Hz", min=0)
-    threshold: float = opt(0.0, doc="grey-level change that flags a pixel; 0 = 6 noise sigmas (at least 15 % of a highlight)", min=0)
+    burst_frames: int = opt(25, doc="frames per burst of differenced, binarised frames", min=2, max=10_000)
+    bursts: int = opt(20, doc="bursts averaged into H(X), S(X)", min=1, max=10**6)
+    lag_frames: int = opt(0, doc="frame i is compared with frame i - lag_frames; 0 = 8 x sqrt(3 rpm / |omega|) x fps / 250 Hz", min=0, max=10**6)
+    threshold: float = opt(0.0, doc="grey-level change that flags a pixel; 0 = 6 noise sigmas (at least 15 % of a highlight)", min=0, max=1e6)
     tolerance_px: int = opt(0, doc="compare with the brightest pixel within this distance in the other frame", min=0, max=3)
-    closing_px: int = opt(0, doc="diameter of the dilation-erosion disc (px); 0 = 3 bead diameters", min=0)
-    rim_margin_px: float = opt(0.0, doc="pixels this close to the rim are not analysed; 0 = one bead diameter", min=0)
-    highlight_radius_px: float = opt(0.0, doc="reach of a flagged highlight beyond its bead centre (px); 0 = measured", min=0)
+    closing_px: int = opt(0, doc="diameter of the dilation-erosion disc (px); 0 = 3 bead diameters", min=0, max=4096)
+    rim_margin_px: float = opt(0.0, doc="pixels this close to the rim are not analysed; 0 = one bead diameter", min=0, max=1e5)
+    highlight_radius_px: float = opt(0.0, doc="reach of a flagged highlight beyond its bead centre (px); 0 = measured", min=0, max=1e4)
     compensate_rotation: bool = opt(True, doc="turn frame i - lag back with the drum before differencing")
-    min_bursts: int = opt(0, doc="bursts a profile point needs; 0 = half of them", min=0)
-    smoothing: float | str = opt("gcv", doc="smoothing of H and S for appendix C: \"gcv\" or a penalty weight")
-    max_theta_std_deg: float = opt(3.0, doc="appendix C: points whose slope is less certain than this are not valid (deg)", gt=0)
+    min_bursts: int = opt(0, doc="bursts a profile point needs; 0 = half of them", min=0, max=10**6)
+    smoothing: float | str = opt("gcv", doc="smoothing of H and S for appendix C: \"gcv\" or a penalty weight", min=0, max=1e12)
+    max_theta_std_deg: float = opt(3.0, doc="appendix C: points whose slope is less certain than this are not valid (deg)", gt=0, max=90)
 
 
 @dataclass(frozen=True, kw_only=True)
 class ClosureSection:
     """Where the closure fit takes gamma_dot from (a slice result or a value)."""
     slice: str | None = opt(None, doc="a slice result (HDF5) giving gamma_dot")
-    gamma_dot_per_s: float | None = opt(None, doc="the shear rate, if no slice result is given", gt=0)
-    slope_tol_deg: float = opt(1.5, doc="slope tolerance of the constant-slope range L_Omega (deg)", gt=0)
-    bin_deg: float = opt(1.0, doc="slope bins of the F1/F2 fit (deg)", gt=0)
-    n_boot: int = opt(1000, doc="bootstrap resamples of the closure intervals", min=10)
-    seed: int = opt(0, doc="bootstrap seed", min=0)
+    gamma_dot_per_s: float | None = opt(None, doc="the shear rate, if no slice result is given", gt=0, max=1e6)
+    slope_tol_deg: float = opt(1.5, doc="slope tolerance of the constant-slope range L_Omega (deg)", gt=0, max=90)
+    bin_deg: float = opt(1.0, doc="slope bins of the F1/F2 fit (deg)", gt=0, max=90)
+    n_boot: int = opt(1000, doc="bootstrap resamples of the closure intervals", min=10, max=10**6)
+    seed: int = opt(0, doc="bootstrap seed", min=0, max=2**63 - 1)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -3,7 +3,8 @@
 A config file is a TOML document of tables (``[scene]``, ``[beads]``, ...).  Each table maps onto
 one frozen dataclass whose fields carry their constraints in ``field(metadata=...)``:
 
-* ``min`` / ``max`` (inclusive) or ``gt`` / ``lt`` (exclusive) bounds for numbers,
+* ``min`` / ``max`` (inclusive) or ``gt`` / ``lt`` (exclusive) bounds for numbers (every number
+  must also be finite, and every integer fit in 64 bits),
 * ``choices`` for strings,
 * ``doc`` a one-line description (used in error messages and the README).
 
@@ -208,6 +209,8 @@ def section(cls: type, table: Any, name: str, *, source: str = "") -> Any:
         meta = f.metadata
         nums = value if isinstance(value, tuple) else (value,)
         for v in nums:
+            if isinstance(v, int) and not isinstance(v, bool) and not -2 ** 63 <= v < 2 ** 63:
+                raise ConfigError(f"{where}{key} = {v} is out of range (more than a 64-bit integer holds)")
             if isinstance(v, (int, float)) and not isinstance(v, bool):
                 fault = range_fault(v, meta)
                 if fault:

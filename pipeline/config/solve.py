@@ -35,6 +35,7 @@ from pipeline.config.closure import make_model
 from pipeline.errors import ConfigError, InputError
 from pipeline.store.closure_table import read_closure_attrs
 
+from closures.exceptions import ClosureError
 from closures.models import MODELS, ClosureModel
 from closures.solver import CFL_LIMIT, LIMITERS, Controller, Grid, Problem, Scheme, Solution, Solver, State, gaussian_bump
 from closures.steady_drum import COUPLINGS, SteadyDrum, solve_steady_drum
@@ -46,38 +47,45 @@ PROBLEM_CHOICES = ("plane", "heap", "drum-steady")
 class SolverSection:
     problem: str = opt(doc="plane (periodic incline), heap (fed open incline) or drum-steady (forward model)",
                        choices=PROBLEM_CHOICES)
-    length_mm: float | None = opt(None, doc="length L of the incline (mm); plane and heap", gt=0)
-    cells: int | None = opt(None, doc="number of finite volumes; plane and heap", min=8)
-    t_end_s: float | None = opt(None, doc="final time (s); plane and heap", gt=0)
-    cfl: float = opt(0.45, doc="Courant number; <= 0.5 for order 2, <= 1 for order 1", gt=0)
-    save_every_s: float | None = opt(None, doc="interval between saved states (s); default t_end_s / 100", gt=0)
+    length_mm: float | None = opt(None, doc="length L of the incline (mm); plane and heap", gt=0, max=1e7)
+    cells: int | None = opt(None, doc="number of finite volumes; plane and heap (memory: see the budget)", min=8,
+                             max=10**9)
+    t_end_s: float | None = opt(None, doc="final time (s); plane and heap", gt=0, max=1e7)
+    cfl: float = opt(0.45, doc="Courant number; <= 0.5 for order 2, <= 1 for order 1", gt=0, max=1)
+    save_every_s: float | None = opt(None, doc="interval between saved states (s); default t_end_s / 100", gt=0,
+                                       max=1e7)
     order: int = opt(2, doc="2: MUSCL + SSP-RK2 + Strang; 1: upwind + Euler + Lie (order studies)", choices=(1, 2))
     limiter: str = opt("minmod", doc="slope limiter of the order-2 reconstruction", choices=tuple(LIMITERS))
-    max_steps: int = opt(10_000_000, doc="refuse to take more time steps than this", min=1)
+    max_steps: int = opt(10_000_000, doc="refuse to take more time steps than this", min=1, max=10**12)
+    max_cell_steps: float = opt(1e11, doc="refuse a run estimated to need more cell updates (cells x time steps, "
+                                          "~60 ns each: 1e11 is ~2 h) than this", gt=0, max=1e16)
 
 
 @dataclass(frozen=True, kw_only=True)
 class BedSection:
     theta_deg: float | None = opt(None, doc="mean incline theta0 (deg); plane and heap", gt=-90, lt=90)
-    roughness_mm: float = opt(0.0, doc="amplitude of a random bed height, uniform in +-roughness per cell (mm)", min=0)
-    seed: int = opt(0, doc="seed of the random bed", min=0)
+    roughness_mm: float = opt(0.0, doc="amplitude of a random bed height, uniform in +-roughness per cell (mm)", min=0,
+                                max=1e6)
+    seed: int = opt(0, doc="seed of the random bed", min=0, max=2**63 - 1)
 
 
 @dataclass(frozen=True, kw_only=True)
 class InitialSection:
-    R_mm: float = opt(0.0, doc="uniform initial layer thickness (mm)", min=0)
-    bump_mm: float = opt(0.0, doc="amplitude of a Gaussian bump added to R (mm); 0 = none", min=0)
-    bump_width_mm: float = opt(50.0, doc="standard deviation of the bump (mm)", gt=0)
+    R_mm: float = opt(0.0, doc="uniform initial layer thickness (mm)", min=0, max=1e6)
+    bump_mm: float = opt(0.0, doc="amplitude of a Gaussian bump added to R (mm); 0 = none", min=0, max=1e6)
+    bump_width_mm: float = opt(50.0, doc="standard deviation of the bump (mm)", gt=0, max=1e7)
     bump_centre_mm: float | None = opt(None, doc="centre of the bump (mm); default the middle", min=0)
-    q_in_mm2_per_s: float | None = opt(None, doc="heap only: the flux fed at the top (mm^2/s)", min=0)
+    q_in_mm2_per_s: float | None = opt(None, doc="heap only: the flux fed at the top (mm^2/s)", min=0, max=1e9)
 
 
 @dataclass(frozen=True, kw_only=True)
 class DrumSection:
-    diameter_mm: float = opt(450.0, doc="drum diameter D0 (mm)", gt=0)
-    omega_rpm: float | None = opt(None, doc="rotation speed (rpm), > 0: the right side rises; drum-steady", gt=0)
+    diameter_mm: float = opt(450.0, doc="drum diameter D0 (mm)", gt=0, max=1e6)
+    omega_rpm: float | None = opt(None, doc="rotation speed (rpm), > 0: the right side rises; drum-steady", gt=0,
+                                    max=1e4)
     fill: float = opt(0.5, doc="fraction of the drum's area filled with beads (bed and layer)", gt=0, lt=1)
-    n_points: int = opt(2001, doc="points along the steady interface from P to Q", min=11)
+    n_points: int = opt(2001, doc="points along the steady interface from P to Q (memory: see the budget)",
+                        min=11, max=10**9)
     coupling: str = opt("momentum", doc="Gamma = kappa |Omega| w with kappa = gamma_dot/(2p) (momentum) or 1 (mass)",
                         choices=COUPLINGS)
 
@@ -161,7 +169,61 @@ def solve_config_from_doc(doc: dict, base: Path = Path("."), source: str = "") -
     model = make_model(name, params, source=source)
     cfg = SolveConfig(**parts, closure=model, doc=doc, base=base, source=source)
     _check_problem(cfg, where)
+    _check_budget(cfg, where)
     return cfg
+
+
+def estimated_steps(cfg: SolveConfig) -> float:
+    """A lower bound of the time steps a plane or heap run takes: t_end over the CFL step of the
+    initial state (the fastest wave of the initial layer and of the heap's feed); 0 for a dry start.
+
+    The bed-wave speed, and a layer that thickens, only shorten the steps, so a run that this
+    bound puts beyond ``solver.max_steps`` would surely run out of steps: it is refused up front.
+    """
+    s, i = cfg.solver, cfg.initial
+    theta = np.radians(cfg.bed.theta_deg)
+    R = i.R_mm + i.bump_mm
+    speeds = [float(cfg.closure.wave_speed(R, theta))] if R > 0 else []
+    if s.problem == "heap" and i.q_in_mm2_per_s:
+        R_in = float(cfg.closure.thickness_from_flux(i.q_in_mm2_per_s, theta))
+        speeds.append(float(cfg.closure.wave_speed(R_in, theta)))
+    v = max([x for x in speeds if np.isfinite(x)], default=0.0)
+    if not v > 0:
+        return 0.0
+    return s.t_end_s * v / (s.cfl * s.length_mm / s.cells)
+
+
+def _check_budget(cfg: SolveConfig, where: str) -> None:
+    """Refuse, before solving, what the memory budget, ``solver.max_steps`` or
+    ``solver.max_cell_steps`` cannot hold (one line, with the estimate): see
+    :mod:`pipeline.config.budget`."""
+    from pipeline.config.budget import check_budget, drum_bytes, solution_bytes, solution_saves
+
+    s, d = cfg.solver, cfg.drum
+    if s.problem == "drum-steady":
+        check_budget("drum.n_points", d.n_points, drum_bytes(d.n_points), where=where)
+        return
+    nbytes = solution_bytes(s.cells, s.t_end_s, s.save_every_s)
+    if s.save_every_s is not None and solution_saves(s.t_end_s, s.save_every_s) > 102:
+        check_budget("solver.save_every_s", s.save_every_s, nbytes, where=where)
+    check_budget("solver.cells", s.cells, nbytes, where=where)
+    try:
+        steps = estimated_steps(cfg)
+    except (ArithmeticError, ValueError, ClosureError):  # no estimate: the run's own checks stop it
+        steps = 0.0
+    feed = f" with initial.q_in_mm2_per_s = {cfg.initial.q_in_mm2_per_s:g}" if s.problem == "heap" else ""
+    if steps > s.max_steps:
+        raise ConfigError(f"{where}solver.t_end_s={s.t_end_s:g} needs at least ~{steps:.2g} time steps on "
+                          f"{s.cells} cells{feed}, more than solver.max_steps = {s.max_steps} (shorten t_end_s, "
+                          "use fewer cells, or raise max_steps)")
+    work = steps * s.cells
+    if work > s.max_cell_steps:
+        from pipeline.config.budget import STEP_SECONDS_PER_CELL
+
+        hours = work * STEP_SECONDS_PER_CELL / 3600
+        raise ConfigError(f"{where}solver.cells={s.cells} needs at least ~{work:.2g} cell updates ({steps:.2g} time "
+                          f"steps to t_end = {s.t_end_s:g} s{feed}; ~{hours:.2g} h), more than "
+                          f"solver.max_cell_steps = {s.max_cell_steps:g} (use fewer cells, or raise max_cell_steps)")
 
 
 def _check_problem(cfg: SolveConfig, where: str) -> None:
@@ -220,7 +282,16 @@ def build_solver(cfg: SolveConfig) -> tuple[Controller, State]:
 
 
 def run_config(cfg: SolveConfig) -> Solution | SteadyDrum:
-    """Solve what the config asks: a Solution (plane, heap) or a SteadyDrum (drum-steady)."""
+    """Solve what the config asks: a Solution (plane, heap) or a SteadyDrum (drum-steady).
+
+    The physics' numba cache files are verified first (:func:`pipeline.kernel_cache.verify`)."""
+    import closures.models
+    import closures.solver
+    import closures.steady_drum
+    from pipeline import kernel_cache
+
+    for module in (closures.models, closures.solver, closures.steady_drum):
+        kernel_cache.verify(module)
     if cfg.solver.problem == "drum-steady":
         d = cfg.drum
         return solve_steady_drum(cfg.closure, d.omega_rpm, d.diameter_mm, d.fill, d.n_points, coupling=d.coupling)

@@ -363,7 +363,10 @@ def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
 
 def warm_up() -> None:
     """Run the drum stage's numba kernels once on tiny uint8 frames: compiled into numba's cache if
-    not there yet, else loaded from it (:func:`pipeline.run.campaign.warm_up`)."""
+    not there yet, else loaded from it (:func:`pipeline.run.campaign.warm_up`); the cache files are
+    verified before and recorded after (:func:`pipeline.kernel_cache.first_call`)."""
+    from pipeline import kernel_cache
+    from pipeline.drum import drum_kernels
     from pipeline.drum.interfaces import compare_pieces, turn
 
     rng = np.random.default_rng(0)
@@ -372,5 +375,9 @@ def warm_up() -> None:
     turned = np.array([[c, -s, 0.5], [s, c, -0.5]])
     back = np.array([[c, s, -0.5], [-s, c, 0.5]])
     flags = np.zeros(prev.shape, np.uint8)
-    compare_pieces(prev, cur, [(0, 24, 0, 32, [turned, back])], np.full(256, 20, np.uint8), None, flags)
-    turn(cur, turned, (32, 24))
+
+    def drum_calls():
+        compare_pieces(prev, cur, [(0, 24, 0, 32, [turned, back])], np.full(256, 20, np.uint8), None, flags)
+        turn(cur, turned, (32, 24))
+
+    kernel_cache.first_call([drum_kernels], drum_calls)

@@ -142,10 +142,12 @@ def compare_turned(prev: np.ndarray, cur: np.ndarray, warps: list, box: tuple[in
 
 def kernels():
     """The numba kernels of this stage (:mod:`pipeline.drum.drum_kernels`), imported on first use: numba
-    is loaded only by what compares frames."""
+    is loaded only by what compares frames.  Their cache files are verified first
+    (:func:`pipeline.kernel_cache.verify`)."""
+    from pipeline import kernel_cache
     from pipeline.drum import drum_kernels
 
-    return drum_kernels
+    return kernel_cache.verify(drum_kernels)
 
 
 def turn_cubic_u8(src: np.ndarray, M: np.ndarray, width: int, height: int) -> np.ndarray:

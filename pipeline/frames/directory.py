@@ -9,7 +9,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 
-from pipeline.frames.reader import IMAGE_SUFFIXES, FrameReader, natural_key, to_grey
+from pipeline.frames.reader import IMAGE_SUFFIXES, FrameReader, check_finite, natural_key, png_fault, to_grey
 
 
 class ImageDirectory(FrameReader):
@@ -42,7 +42,14 @@ class ImageDirectory(FrameReader):
 
     def _read(self, i: int) -> np.ndarray:
         path = self.files[i]
-        buf = np.fromfile(path, dtype=np.uint8)
+        try:
+            buf = np.fromfile(path, dtype=np.uint8)
+        except OSError as exc:  # deleted, moved or unreadable since the folder was listed
+            raise InputError(f"{path}: cannot read the frame ({exc.strerror or exc}; was it removed or "
+                             "changed during the run?)") from None
+        fault = png_fault(buf) if path.suffix.lower() == ".png" else None
+        if fault:
+            raise InputError(f"{path}: not a readable image (corrupt PNG: {fault})")
         img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
         if img is None:
             raise InputError(f"{path}: not a readable image (corrupt or not an image file)")
@@ -52,6 +59,7 @@ class ImageDirectory(FrameReader):
             raise InputError(f"{path}: {exc}") from None
         if img.dtype not in (np.uint8, np.uint16):
             img = img.astype(np.float32)
+        check_finite(img, str(path))
         return img
 
     def get_frame(self, i: int) -> np.ndarray:

@@ -203,6 +203,61 @@ class FrameSubset(FrameReader):
         return self.parent.name(self.indices[i])
 
 
+def check_finite(img: np.ndarray, name: str) -> None:
+    """Refuse a float frame holding NaN or infinite grey levels, naming it (``name``: its file).
+
+    Examples
+    --------
+    >>> check_finite(np.array([[0.0, np.nan]], np.float32), "a.tif")
+    Traceback (most recent call last):
+    ...
+    pipeline.errors.InputError: a.tif: 1 pixel(s) with NaN or infinite grey levels (the first at row 0, column 1)
+    """
+    if img.dtype.kind == "f" and not np.isfinite(img).all():
+        from pipeline.errors import InputError
+
+        bad = ~np.isfinite(img)
+        r, c = np.argwhere(bad)[0]
+        raise InputError(f"{name}: {int(bad.sum())} pixel(s) with NaN or infinite grey levels "
+                         f"(the first at row {int(r)}, column {int(c)})")
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_fault(buf: np.ndarray) -> str | None:
+    """What is wrong with the chunk structure of the PNG file ``buf`` (uint8 bytes), or None.
+
+    Checks the signature, that every chunk lies within the file, that the image data's chunks
+    (IHDR, IDAT, IEND) carry a correct CRC and that IEND ends it.  A file that fails would make
+    libpng print its own warnings to the process's stderr before OpenCV gives up; checked here,
+    it is refused in one line instead.  The cost is a CRC over the file (a few percent of its
+    decoding).
+    """
+    import zlib
+
+    data = memoryview(buf).cast("B") if isinstance(buf, np.ndarray) else memoryview(buf)
+    n = len(data)
+    if n < 8 or bytes(data[:8]) != PNG_SIGNATURE:
+        return "no PNG signature"
+    pos = 8
+    while True:
+        if pos + 12 > n:
+            return f"truncated at byte {n} (no IEND chunk)"
+        length = int.from_bytes(data[pos:pos + 4], "big")
+        kind = bytes(data[pos + 4:pos + 8])
+        end = pos + 12 + length
+        if length > 2 ** 31 - 1 or end > n:
+            return f"truncated in a {kind.decode('latin-1')!r} chunk at byte {pos}"
+        if kind in (b"IHDR", b"IDAT", b"IEND", b"PLTE"):
+            crc = int.from_bytes(data[end - 4:end], "big")
+            if zlib.crc32(data[pos + 4:end - 4]) != crc:
+                return f"bad CRC in the {kind.decode('latin-1')!r} chunk at byte {pos}"
+        if kind == b"IEND":
+            return None
+        pos = end
+
+
 def natural_key(name: str) -> list:
     """Sort key that orders ``f2.png`` before ``f10.png``."""
     return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", name)]

@@ -7,6 +7,10 @@ decodes forward from its current position, and re-opens the file to go back.  Re
 in order (as the pipeline does) costs one decode per frame; random access costs up to the whole
 movie per backward step.
 
+The header's frame count is used only if the file is large enough to hold that many frames;
+otherwise (no count, or a corrupt header claiming billions) the frames are counted by decoding
+through the file, so that no allocation is ever sized by a header.
+
 ``fps`` is the frame rate in the file's header.  A high-speed camera's video export often stores a
 *playback* rate (e.g. 30 fps) instead of the recording rate: check it, and give the recording
 rate in the scene's ``[scene] fps``.  The frame times a video carries are those of a constant
@@ -44,13 +48,31 @@ def open_capture(path: Path) -> cv2.VideoCapture:
 
 
 def count_frames(path: Path) -> int:
-    """Frames in the file by decoding through it (for files whose header gives no count)."""
+    """Frames in the file by decoding through it (for files whose header gives no count, or an
+    implausible one)."""
     cap = open_capture(path)
     n = 0
     while cap.grab():
         n += 1
     cap.release()
     return n
+
+
+MIN_BYTES_PER_FRAME = 8
+"""The fewest bytes a frame takes in any container (an AVI chunk's header alone is 8 bytes)."""
+
+
+def plausible_count(header_count: float, file_bytes: int) -> bool:
+    """Whether a header's frame count can be true of a file of ``file_bytes`` bytes: a count the
+    file is too small to hold (a corrupt or hostile header) is not trusted, so that it never sizes
+    an allocation.
+
+    Examples
+    --------
+    >>> plausible_count(1000, 10_000_000), plausible_count(2 ** 32 - 1, 10_000_000)
+    (True, False)
+    """
+    return 0 < header_count and header_count * MIN_BYTES_PER_FRAME <= file_bytes
 
 
 class VideoFile(FrameReader):
@@ -78,8 +100,11 @@ class VideoFile(FrameReader):
         self._lock = threading.Lock()
         self._cap = open_capture(self.path)
         self._next = 0  # index of the frame the next read() returns
-        n = int(round(self._cap.get(cv2.CAP_PROP_FRAME_COUNT)))
-        self._n = n if n > 0 else count_frames(self.path)
+        header = float(self._cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        if np.isfinite(header) and plausible_count(header, self.path.stat().st_size):
+            self._n = int(round(header))
+        else:  # no count, or one the file cannot hold: count by reading (bounded by the file)
+            self._n = count_frames(self.path)
         if self._n == 0:
             raise InputError(f"{self.path}: the {kind_of(self.path)} holds no frames")
         rate = float(self._cap.get(cv2.CAP_PROP_FPS))

@@ -144,7 +144,10 @@ def velocity_profile_figure(path: str | Path, z_mm, vx, ci99, *, fit: dict | Non
     ``fit`` has gamma_dot_per_s, R_mm, v_creep_mm_per_s, lambda_creep_mm; ``truth`` is (z_mm, vx) of the model.
     Writes ``path`` (format from its suffix) and returns it.
     """
-    fig = velocity_profile_plot(z_mm, vx, ci99, fit=fit, truth=truth, title=title)
-    path = Path(path)
-    fig.savefig(path)
+    from matplotlib import rc_context
+
+    with rc_context({"text.parse_math": False}):  # a title is drawn as written: "$" is no mathtext
+        fig = velocity_profile_plot(z_mm, vx, ci99, fit=fit, truth=truth, title=title)
+        path = Path(path)
+        fig.savefig(path)
     return path

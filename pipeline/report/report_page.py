@@ -978,6 +978,11 @@ def build_report(paths: list[str | Path], out_dir: str | Path, *, force: bool = 
                  formats: tuple[str, ...] = FORMATS) -> list[Path]:
     """Draw every figure the inputs allow into ``out_dir`` (PNG and SVG) and write ``report.html``.
 
+    The report is drawn into a temporary folder beside ``out_dir`` and moved into place only when
+    every figure and the page are complete, so that an error or an interrupt (Ctrl-C) leaves no
+    partial report: ``out_dir`` is then as it was.  Text from the inputs (labels, attributes) is
+    drawn literally: ``$`` never starts mathtext.
+
     Parameters
     ----------
     paths : list of str or Path
@@ -997,25 +1002,67 @@ def build_report(paths: list[str | Path], out_dir: str | Path, *, force: bool = 
     ------
     InputError
         An input is missing, not a drumflow output or holds nothing to report; ``out_dir`` is a file,
-        or is not empty and ``force`` is not set.
+        or is not empty and ``force`` is not set; a figure cannot be drawn or a file not written
+        (one line naming it).
     """
-    from pipeline.store.writer import atomic_path
+    import os
+    import shutil
+    import tempfile
 
     out_dir = Path(out_dir)
     check_out_dir(out_dir, force)
     runs = load_runs(list(paths))
     formats = ("png",) + tuple(f for f in formats if f != "png")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+        umask = os.umask(0o022)
+        os.umask(umask)
+        os.chmod(work, 0o777 & ~umask)  # mkdtemp's folder is private; the report's is not
+    except OSError as exc:
+        raise InputError(f"{out_dir}: cannot create the report folder ({exc.strerror or exc})") from None
+    try:
+        names = draw_report(runs, work, formats)
+        move_into_place(work, out_dir, names)
+    except OSError as exc:
+        raise InputError(f"{out_dir}: could not write the report ({exc.strerror or exc}); "
+                         "no partial report was left") from None
+    finally:
+        if work.exists():
+            shutil.rmtree(work, ignore_errors=True)
+    return [out_dir / name for name in names]
+
+
+def draw_report(runs: list[Run], work: Path, formats: tuple[str, ...]) -> list[str]:
+    """Draw every figure and the page into the folder ``work``; returns the file names, in order."""
+    from matplotlib import rc_context
+
+    names: list[str] = []
     drawn: list[tuple[FigureSpec, Path]] = []
-    for spec in plan_figures(runs):
-        fig = spec.draw()
-        files = save_figure(fig, out_dir / spec.name, formats)
-        log.debug("wrote %s", ", ".join(map(str, files)))
-        written += files
-        drawn.append((spec, files[0]))
-    page = out_dir / HTML_NAME
-    with atomic_path(page, force=True) as tmp:
-        tmp.write_text(report_html(runs, drawn), encoding="utf-8")
-    written.append(page)
-    return written
+    with rc_context({"text.parse_math": False}):
+        for spec in plan_figures(runs):
+            try:
+                fig = spec.draw()
+                files = save_figure(fig, work / spec.name, formats)
+            except ValueError as exc:  # matplotlib refuses a text or a layout
+                first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                raise InputError(f"figure {spec.name}: cannot be drawn ({first}); no partial report was left") from None
+            log.debug("drew %s", ", ".join(p.name for p in files))
+            names += [p.name for p in files]
+            drawn.append((spec, files[0]))
+    page = work / HTML_NAME
+    page.write_text(report_html(runs, drawn), encoding="utf-8")
+    names.append(HTML_NAME)
+    return names
+
+
+def move_into_place(work: Path, out_dir: Path, names: list[str]) -> None:
+    """Move the finished report from ``work`` to ``out_dir``: a rename when ``out_dir`` is absent or
+    empty; else (``--force`` into a folder holding files) file by file, the page last."""
+    import os
+
+    if not out_dir.exists() or (out_dir.is_dir() and not any(out_dir.iterdir())):
+        os.replace(work, out_dir)  # an empty folder is replaced by the rename
+        return
+    for name in names:  # report.html is last: a page is only there once its figures are
+        os.replace(work / name, out_dir / name)

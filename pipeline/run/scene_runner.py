@@ -112,7 +112,7 @@ def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previo
         wanted = needed_frames(len(source), settings)
         res = analyse_slice(frame_stream(frames if frames is not None else source, progress, "slice",
                                          None if wanted.all() else wanted),
-                            source.shape, settings, fsink, tsink)
+                            source.shape, settings, fsink, tsink, frame_name=source.name)
         for writer in writers:
             writer.flush()
     wall = time.perf_counter() - t0
@@ -132,7 +132,15 @@ def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previo
 
 
 def write_stages(f, steps: list, timing: dict) -> None:
-    """Record each stage's action, settings hash and seconds in ``/stages/<name>``."""
+    """Record each stage's action, reason and settings hash in ``/stages/<name>``, and
+    ``data_sha256``: the checksum of the data the stage stored (:func:`pipeline.run.stages.stored_data`,
+    :func:`pipeline.store.writer.data_sha256`), which ``--update`` verifies before reusing the stage.
+
+    Called once every product is in ``f``, so the checksums cover the data as written."""
+    from pipeline.run.stages import stored_data
+    from pipeline.store.writer import data_sha256
+
+    parts = stored_data()
     g = f.create_group("stages")
     for s in steps:
         if s.action == "skip":
@@ -141,14 +149,22 @@ def write_stages(f, steps: list, timing: dict) -> None:
         sg.attrs["settings_hash"] = s.settings_hash
         sg.attrs["action"] = s.action
         sg.attrs["reason"] = s.reason
+        if s.stage in parts:
+            try:
+                sg.attrs["data_sha256"] = data_sha256(f, parts[s.stage])
+            except KeyError:  # the stage stored nothing to verify: no checksum, never reused
+                pass
 
 
 def warm_up(kinds: set[str]) -> None:
     """Run the numba kernels of each kind of scene ("slice", "drum") once on a tiny input: compiled
-    into numba's on-disk cache if not there yet, else loaded from it."""
+    into numba's on-disk cache if not there yet, else loaded from it.  The cache files are verified
+    before and recorded after (:func:`pipeline.kernel_cache.first_call`)."""
     import numpy as np
 
     if "slice" in kinds:  # imported per kind: a drum run needs none of the slice's modules (scipy.special)
+        from pipeline import kernel_cache
+        from pipeline.slice import link_kernels, locate_kernels
         from pipeline.slice.link import LinkSettings, link_window
         from pipeline.config.scene import scene_from_doc
         from pipeline.slice.slice_stage import locate_frame, slice_settings
@@ -160,9 +176,13 @@ def warm_up(kinds: set[str]) -> None:
         frame = (img + 15).astype(np.uint8)
         scene = scene_from_doc({"scene": {"kind": "slice", "fps": 1000.0, "pixel_size_mm": 0.227},
                                 "beads": {"diameter_mm": 3.0}})
-        feats = locate_frame(frame, slice_settings(scene))
-        pts = np.stack([feats.x_px, feats.y_px], 1)
-        link_window([pts + [k, 0] for k in range(10)], LinkSettings())
+
+        def slice_kernels():
+            feats = locate_frame(frame, slice_settings(scene))
+            pts = np.stack([feats.x_px, feats.y_px], 1)
+            link_window([pts + [k, 0] for k in range(10)], LinkSettings())
+
+        kernel_cache.first_call([locate_kernels, link_kernels], slice_kernels)
     if "drum" in kinds:
         try:
             from pipeline.drum.drum_stage import warm_up as drum_warm_up
@@ -248,9 +268,23 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
     """Analyse ``scene`` and write ``out`` atomically; returns the printed summary.
 
     ``update``: reuse the stages of an existing ``out`` whose inputs and settings are unchanged
-    (the file is still rewritten atomically).  A scene's frames are decoded from the start
-    (:func:`early_frames`), and a slice's located in :data:`LOCATE_THREADS` threads.
+    and whose stored data verify against their checksums (the file is still rewritten
+    atomically).  An update rewrites only an output of the same scene (the same kind and frames,
+    :func:`pipeline.run.planner.scene_identity`); any other file at ``out`` is refused unless
+    ``force``.  "Up to date" means every stage is reused and the stored config has the same
+    values (:func:`pipeline.run.planner.values_hash`: ``3`` and ``3.0`` alike).  The update
+    replaces ``out`` only if it is still the file read (a concurrent rewrite is refused).  A
+    scene's frames are decoded from the start (:func:`early_frames`), and a slice's located in
+    :data:`LOCATE_THREADS` threads.
+
+    Raises
+    ------
+    InputError
+        ``out`` exists (without ``force`` or ``update``), is not an output of this scene (with
+        ``update``), or a stage to recompute lacks its frames.
     """
+    import os
+
     from pipeline.store.writer import check_target
 
     out = Path(out)
@@ -261,17 +295,25 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
     frames = None if update else early_frames(scene)
     try:
         from pipeline.store.writer import atomic_h5
-        from pipeline.run.planner import plan
+        from pipeline.run.planner import FRAME_STAGES, plan
 
-        steps = plan(scene, out, update)
+        replaces = None
         if update:
-            force = True
-            if all(s.action in ("reuse", "skip") for s in steps):
+            replaces = os.stat(out)
+        steps = plan(scene, out, update, force=force)
+        if update:
+            for s in steps:
+                if s.unverified:
+                    log.warning(f"warning: {out}: stage {s.stage} is recomputed: {s.reason}")
+            if all(s.action in ("reuse", "skip") for s in steps) and stored_values_match(out, scene):
                 return f"{out}: up to date (nothing to recompute)"
-            if any(s.stage == "track" and s.action == "run" for s in steps):
+            track = [s for s in steps if s.stage in FRAME_STAGES and s.action == "run" and scene.scene.kind == "slice"]
+            if track and not Path(scene.frames_path).exists():
+                raise InputError(f"{out}: stage {track[0].stage} must be recomputed ({track[0].reason}) but its frames "
+                                 f"{scene.frames_path} are not there")
+            if track:
                 frames = early_frames(scene)
-        out = check_target(out, force)
-        with atomic_h5(out, force) as f:
+        with atomic_h5(out, force, replaces=replaces) as f:
             summary = analyse_into(scene, f, progress=progress, steps=steps, previous=out if update else None,
                                    frames=frames, locate_threads=LOCATE_THREADS)
     finally:
@@ -279,3 +321,25 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
             frames.close()
     reused = [s.stage for s in steps if s.action == "reuse"]
     return summary + (f"\nreused: {', '.join(reused)}" if reused else "") + f"\nwritten {out}"
+
+
+def stored_values_match(out: Path, scene: Scene) -> bool:
+    """Whether the config stored in ``out`` has the values of ``scene``'s config (compared as
+    parsed, normalised values, not as text)."""
+    import h5py
+
+    from pipeline.run.planner import stored_scene, values_hash
+
+    try:
+        with h5py.File(out, "r") as f:
+            text = f.attrs.get("config", "")
+    except OSError:
+        return False
+    stored = stored_scene(text.decode() if isinstance(text, bytes) else str(text), scene.base, scene.source)
+    if stored is None:
+        return False
+    if scene.scene.fps is None and stored.scene.fps is not None:  # the run took it from the camera file
+        from pipeline.config.scene import with_fps
+
+        scene = with_fps(scene, stored.scene.fps)
+    return values_hash(stored) == values_hash(scene)

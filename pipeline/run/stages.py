@@ -80,3 +80,28 @@ def run_stages(stages: list[Stage], products: dict[str, Any], clock: Clock | Non
             raise KeyError(f"stage {stage.name} produced undeclared {sorted(unknown)}")
         products.update(out)
     return products, clock
+
+
+# What each stage stores in an output, for the checksum recorded in ``/stages/<name>`` (attr
+# ``data_sha256``) and verified before ``--update`` reuses the stage.  The track stage owns the
+# raw window columns, the centre histogram, the counts it read them with and the per-bead tables;
+# the profile stage the layer profiles and the window columns in mm; the fit stage every other
+# ``/slice`` attribute.
+TRACK_ATTRS = ("n_frames", "n_frames_located", "n_features", "frame_shape")
+RAW_WINDOW_COLUMNS = ("x_px", "y_px", "vx_px", "vy_px", "length", "t_frame")
+
+
+def stored_data() -> dict:
+    """``stage name -> tuple of`` :class:`pipeline.store.writer.Stored`: the stage's share of an output."""
+    from pipeline.store.writer import Stored
+
+    return {
+        "track": (Stored("/slice/windows", datasets=RAW_WINDOW_COLUMNS, attrs=()),
+                  Stored("/slice", datasets=("centre_histogram",), attrs=TRACK_ATTRS),
+                  Stored("/features", optional=True), Stored("/tracks", optional=True)),
+        "profile": (Stored("/slice/profile"), Stored("/slice/windows", exclude=RAW_WINDOW_COLUMNS)),
+        "fit": (Stored("/slice", datasets=(), exclude=TRACK_ATTRS),),
+        "interfaces": (Stored("/interfaces", exclude=("curvilinear",), recursive=True),),
+        "curvilinear": (Stored("/interfaces/curvilinear", recursive=True),),
+        "closures": (Stored("/closures", recursive=True),),
+    }

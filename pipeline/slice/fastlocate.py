@@ -54,8 +54,7 @@ import numpy as np
 
 from pipeline.slice.binarise import BinariseSettings
 from pipeline.errors import InputError
-from pipeline.slice import locate_kernels
-from pipeline.slice.locate import Features, LocateSettings
+from pipeline.slice.locate import Features, LocateSettings, kernels
 from pipeline.slice.locate_kernels import LEVEL_STEP
 
 REFINE_TOL_PX = 5e-3   # the refine stops when a step is below this (px); the error left is < 1e-3 px
@@ -87,7 +86,7 @@ def smooth_background(frame: np.ndarray, block_px: int, invert: bool = False) ->
     img = kernel_image(frame)
     top = np.float32(img.max()) if invert else np.float32(0)
     grey = top - img.astype(np.float32) if invert else img.astype(np.float32)
-    return grey - locate_kernels.frame_signal(img, max(int(block_px), 3), bool(invert), top, full_spans(*img.shape))
+    return grey - kernels().frame_signal(img, max(int(block_px), 3), bool(invert), top, full_spans(*img.shape))
 
 
 # ------------------------------------------------------------------------------------ level
@@ -104,7 +103,7 @@ def signal_level(signal: np.ndarray, method: str = "auto", step: int = LEVEL_STE
     step : every ``step``-th pixel in each direction is sampled
     """
     sig = np.ascontiguousarray(signal, np.float32)
-    return float(locate_kernels.signal_level(sig, int(step), method == "otsu", full_spans(*sig.shape))[0])
+    return float(kernels().signal_level(sig, int(step), method == "otsu", full_spans(*sig.shape))[0])
 
 
 # ------------------------------------------------------------------------------------ the path
@@ -186,7 +185,7 @@ def fast_locate(frame: np.ndarray, bset: BinariseSettings, lset: LocateSettings,
     mode = {"fixed": 0, "auto": 1, "otsu": 2}[bset.method]
     sigma, half = refine_window(lset.size_px)
     area_half = max(2, int(round(lset.size_px / 2))) + 1
-    x, y, mass, area, _ = locate_kernels.locate(
+    x, y, mass, area, _ = kernels().locate(
         img, max(int(bset.background_px), 3), bool(bset.invert), top, mode, float(bset.threshold or 0.0),
         np.ascontiguousarray(row_spans, np.int64), int(lset.min_area_px), int(lset.max_area_px), area_half,
         2 * half, float(sigma), half, REFINE_ITERS, REFINE_TOL_PX, lset.size_px / 4, bool(deblend))
@@ -205,5 +204,5 @@ def add_centres(hist: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, oversample
     hist : (rows * oversample, cols * oversample) float array, updated in place
     x_px, y_px : (n,) centres (px)
     """
-    locate_kernels.add_centres(hist, np.ascontiguousarray(x_px, np.float64), np.ascontiguousarray(y_px, np.float64),
+    kernels().add_centres(hist, np.ascontiguousarray(x_px, np.float64), np.ascontiguousarray(y_px, np.float64),
                           int(oversample))

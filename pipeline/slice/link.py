@@ -168,10 +168,11 @@ def link_window_kdtree(points: list[np.ndarray], settings: LinkSettings, first_f
 
 def kernels():
     """The numba kernels (:mod:`pipeline.slice.link_kernels`), imported on first use: numba is loaded
-    only by what links tracks."""
+    only by what links tracks.  Their cache files are verified first (:func:`pipeline.kernel_cache.verify`)."""
+    from pipeline import kernel_cache
     from pipeline.slice import link_kernels
 
-    return link_kernels
+    return kernel_cache.verify(link_kernels)
 
 
 def _columns(points: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -137,10 +137,12 @@ def grey_centres(labels: np.ndarray, signal: np.ndarray, n: int) -> tuple[np.nda
 
 def kernels():
     """The numba kernels of the Gaussian and disc estimators (:mod:`pipeline.slice.locate_kernels`),
-    imported on first use: numba is loaded only by what locates beads."""
+    imported on first use: numba is loaded only by what locates beads.  Their cache files are verified
+    first (:func:`pipeline.kernel_cache.verify`)."""
+    from pipeline import kernel_cache
     from pipeline.slice import locate_kernels
 
-    return locate_kernels
+    return kernel_cache.verify(locate_kernels)
 
 
 def gaussian_centres(signal: np.ndarray, start: np.ndarray, size_px: float, iters: int = 8) -> np.ndarray:

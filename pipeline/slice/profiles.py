@@ -191,12 +191,13 @@ def velocity_profile(z_mm: np.ndarray, vx: np.ndarray, vz: np.ndarray, edges: np
 
 
 def volume_fraction(z_mm: np.ndarray, n_frames: int, poly: np.ndarray, edges: np.ndarray, d_mm: float,
-                    gap_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """rho_view per layer from visible centres (z of every located bead in ``n_frames`` frames).
+                    gap_mm: float, weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """rho_view per layer from visible centres (z of every located bead in ``n_frames`` frames;
+    ``weights``: the count of each entry, e.g. a histogram cell's, default 1).
 
     Returns (rho_view, area_mm2), each (n_layers,).
     """
-    counts, _ = np.histogram(z_mm, edges)
+    counts, _ = np.histogram(z_mm, edges, weights=weights)
     area = strip_areas(poly, edges)
     vol = math.pi * d_mm ** 3 / 6
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -206,14 +207,16 @@ def volume_fraction(z_mm: np.ndarray, n_frames: int, poly: np.ndarray, edges: np
 
 def build_profile(track_z: np.ndarray, track_vx: np.ndarray, track_vz: np.ndarray, feature_z: np.ndarray,
                   n_frames: int, poly: np.ndarray, d_mm: float, gap_mm: float, layer_mm: float,
-                  porthole) -> Profile:
+                  porthole, feature_weights: np.ndarray | None = None) -> Profile:
     """The layer profile from track velocities and feature positions (z from the free surface).
 
-    ``porthole`` is a number k or a callable k(rho_view) (the "auto" factor).
+    ``porthole`` is a number k or a callable k(rho_view) (the "auto" factor).  ``feature_weights``
+    counts each feature position (a bead-centre histogram's cells: memory stays that of the
+    histogram, not of every bead of every frame).
     """
     edges = layer_edges(max(track_z.max(initial=0.0), feature_z.max(initial=0.0)), poly[:, 1].min(), layer_mm)
     vp = velocity_profile(track_z, track_vx, track_vz, edges)
-    rho_view, area = volume_fraction(feature_z, n_frames, poly, edges, d_mm, gap_mm)
+    rho_view, area = volume_fraction(feature_z, n_frames, poly, edges, d_mm, gap_mm, feature_weights)
     k = porthole(rho_view) if callable(porthole) else float(porthole)
     keep = (area > 0.05 * np.nanmax(area)) & ((vp["n"] > 0) | (rho_view > 0))
     # top layer first, as the paper plots them

@@ -32,7 +32,10 @@ from pipeline.run.stages import Clock, Stage, run_stages, timed
 from pipeline.config.scene import Scene
 from pipeline.slice.slice_fit import SliceFit, fit_slice, halves_agree
 
-HIST_OVERSAMPLE = 4  # bead-centre histogram cells per pixel
+HIST_OVERSAMPLE = 4
+"""Bead-centre histogram cells per pixel (along each axis) for frames whose histogram fits its
+budget, :data:`pipeline.config.budget.HISTOGRAM_BUDGET_BYTES`; larger frames get a coarser one
+(:func:`pipeline.config.budget.histogram_scale`)."""
 
 
 @dataclass(frozen=True)
@@ -119,11 +122,30 @@ class Tracking:
     """What the track stage keeps: per-window track summaries and the bead-centre histogram."""
 
     windows: dict[str, np.ndarray]
-    histogram: np.ndarray          # (rows * 4, cols * 4) counts of bead centres
+    histogram: np.ndarray          # (rows * scale, cols * scale) counts of bead centres
     n_frames: int                  # frames read
     n_frames_located: int          # frames that went into the histogram
     n_features: int
     shape: tuple[int, int]
+    scale: float = HIST_OVERSAMPLE  # histogram cells per pixel (4, or coarser for huge frames)
+
+
+def new_histogram(shape: tuple[int, int]) -> tuple[np.ndarray, float]:
+    """An empty bead-centre histogram for frames of ``shape`` and its cells per pixel: 4, or
+    coarser when the frames are so large that 4 would exceed the histogram's memory budget."""
+    from pipeline.config.budget import histogram_scale
+
+    scale = histogram_scale(shape)
+    rows, cols = shape
+    return np.zeros((math.ceil(rows * scale), math.ceil(cols * scale)), np.float32), scale
+
+
+def add_to_histogram(hist: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, scale: float) -> None:
+    """Add centres to a histogram of ``scale`` cells per pixel: cell ``floor((x + 1/2) scale)``."""
+    if scale >= 1 and scale == int(scale):
+        add_centres(hist, x_px, y_px, int(scale))
+    else:  # coarser than a pixel: the same cells from rescaled positions at one cell per pixel
+        add_centres(hist, (np.asarray(x_px, float) + 0.5) * scale - 0.5, (np.asarray(y_px, float) + 0.5) * scale - 0.5, 1)
 
 
 def frames_of_windows(n: int, window: int, stride: int) -> np.ndarray:
@@ -133,7 +155,8 @@ def frames_of_windows(n: int, window: int, stride: int) -> np.ndarray:
 
 
 def track_frames(features: Iterable[tuple[int, Features | None]], shape: tuple[int, int], settings: SliceSettings,
-                 feature_sink: Callable | None = None, track_sink: Callable | None = None) -> Tracking:
+                 feature_sink: Callable | None = None, track_sink: Callable | None = None,
+                 frame_name: Callable[[int], str] | None = None) -> Tracking:
     """Link the located frames window by window.
 
     Only one window in ``settings.stride`` is linked (:func:`frames_of_windows`); the bead-centre
@@ -146,17 +169,17 @@ def track_frames(features: Iterable[tuple[int, Features | None]], shape: tuple[i
         Features may be None for a frame neither use needs (not located: it is only counted).
     shape : (rows, cols) of the frames
     feature_sink, track_sink : optional callables receiving columns (frame, x_px, y_px[, track]) to store
+    frame_name : optional callable, frame index -> what to call it in messages (its file)
     """
     w = settings.link.window
     stride = max(1, int(settings.stride))
-    rows, cols = shape
-    hist = np.zeros((rows * HIST_OVERSAMPLE, cols * HIST_OVERSAMPLE), np.float32)
+    hist, scale = new_histogram(shape)
     parts: list[dict[str, np.ndarray]] = []
     buf: list[np.ndarray] = []
     buf_start = 0
     n_frames = n_feat = n_hist = 0
     next_track = 0
-    hist_every = max(1, int(round(1 / settings.frame_fraction)))
+    hist_every = histogram_every(settings.frame_fraction)
 
     def flush() -> None:
         nonlocal next_track
@@ -186,13 +209,14 @@ def track_frames(features: Iterable[tuple[int, Features | None]], shape: tuple[i
                 buf, buf_start = [], k + 1
             continue
         if len(f) == 0:
-            raise InputError(f"frame {k}: no beads found (check the frames, --invert, or the threshold)")
+            where = f"{frame_name(k)} (frame {k})" if frame_name is not None else f"frame {k}"
+            raise InputError(f"{where}: no beads found (check the frames, --invert, or the threshold)")
         n_feat += len(f)
         if feature_sink is not None:
             feature_sink(frame=np.full(len(f), k, np.int32), x_px=f.x_px, y_px=f.y_px)
         if (k // w) % hist_every == 0:
             n_hist += 1
-            add_centres(hist, f.x_px, f.y_px, HIST_OVERSAMPLE)
+            add_to_histogram(hist, f.x_px, f.y_px, scale)
         if linked:
             buf.append(np.stack([f.x_px, f.y_px], 1))
     flush()
@@ -200,26 +224,33 @@ def track_frames(features: Iterable[tuple[int, Features | None]], shape: tuple[i
         raise InputError("no bead could be tracked over the minimum track length (too few frames, or beads move "
                          "more than half a diameter per frame?)")
     windows = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-    return Tracking(windows, hist, n_frames, n_hist, n_feat, shape)
+    return Tracking(windows, hist, n_frames, n_hist, n_feat, shape, scale)
+
+
+def histogram_every(frame_fraction: float) -> int:
+    """The histogram takes one window in this many: round(1 / frame_fraction), at least 1."""
+    return max(1, int(round(1 / max(float(frame_fraction), 1e-12))))
 
 
 def centre_histogram(points: Iterable[np.ndarray], shape: tuple[int, int]) -> tuple[np.ndarray, int]:
-    """Histogram (rows * 4, cols * 4) of bead centres (x, y) over frames; returns it and the frame count."""
-    rows, cols = shape
-    hist = np.zeros((rows * HIST_OVERSAMPLE, cols * HIST_OVERSAMPLE), np.float32)
+    """Histogram (rows * 4, cols * 4, coarser for huge frames: :func:`new_histogram`) of bead
+    centres (x, y) over frames; returns it and the frame count."""
+    hist, scale = new_histogram(shape)
     n = 0
     for pts in points:
         n += 1
-        hc = np.clip(((pts[:, 0] + 0.5) * HIST_OVERSAMPLE).astype(np.int64), 0, hist.shape[1] - 1)
-        hr = np.clip(((pts[:, 1] + 0.5) * HIST_OVERSAMPLE).astype(np.int64), 0, hist.shape[0] - 1)
+        hc = np.clip(((pts[:, 0] + 0.5) * scale).astype(np.int64), 0, hist.shape[1] - 1)
+        hr = np.clip(((pts[:, 1] + 0.5) * scale).astype(np.int64), 0, hist.shape[0] - 1)
         np.add.at(hist, (hr, hc), 1.0)
     return hist, n
 
 
 def tracking_from(windows: dict[str, np.ndarray], points: list[np.ndarray], shape: tuple[int, int]) -> Tracking:
     """A :class:`Tracking` from track summaries and per-frame centres made elsewhere (e.g. by a peer tracker)."""
+    from pipeline.config.budget import histogram_scale
+
     hist, n = centre_histogram(points, shape)
-    return Tracking(windows, hist, n, n, int(sum(len(p) for p in points)), shape)
+    return Tracking(windows, hist, n, n, int(sum(len(p) for p in points)), shape, histogram_scale(shape))
 
 
 def analyse_tracking(tracking: Tracking, settings: SliceSettings) -> SliceResult:
@@ -237,10 +268,11 @@ def result_of(out: dict, clock: Clock) -> "SliceResult":
                        int(len(tr.windows["length"])), tr.n_frames, out["windows"], dict(clock.seconds), tr)
 
 
-def histogram_points(hist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Cell centres (x_px, y_px) and counts of the non-empty cells of a bead-centre histogram."""
+def histogram_points(hist: np.ndarray, scale: float = HIST_OVERSAMPLE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cell centres (x_px, y_px) and counts of the non-empty cells of a bead-centre histogram of
+    ``scale`` cells per pixel."""
     r, c = np.nonzero(hist)
-    return (c + 0.5) / HIST_OVERSAMPLE - 0.5, (r + 0.5) / HIST_OVERSAMPLE - 0.5, hist[r, c]
+    return (c + 0.5) / scale - 0.5, (r + 0.5) / scale - 0.5, hist[r, c]
 
 
 def rotation_velocity_x(x_px: np.ndarray, y_px: np.ndarray, o: Orientation, settings: SliceSettings) -> np.ndarray | None:
@@ -280,13 +312,22 @@ def orient_stage(tracking: Tracking) -> dict:
         raise InputError(str(exc)) from None
 
 
+def check_memory(shape: tuple[int, int], settings: SliceSettings) -> None:
+    """Refuse, before any work, a layer width or bead diameter whose profile arrays would exceed
+    the memory budget for frames of ``shape`` (:mod:`pipeline.config.budget`; one line)."""
+    from pipeline.config.budget import check_profile
+
+    check_profile(shape, settings.pixel_size_mm, settings.layer_mm, settings.diameter_mm)
+
+
 def profile_stage(tracking: Tracking, orientation: Orientation, settings: SliceSettings) -> dict:
     o, s = orientation, settings
+    check_memory(tracking.shape, s)
     w = tracking.windows
     px = s.pixel_size_mm
     margin = s.locate.size_px / 2 + 1  # blobs nearer the border are dropped: not in view
     poly = view_polygon(tracking.shape, margin, o, px)
-    hx, hy, hc = histogram_points(tracking.histogram)
+    hx, hy, hc = histogram_points(tracking.histogram, tracking.scale)
     _, fz = to_flow(hx, hy, o, px)
     # the free surface from the density of bead centres (the histogram's counts as weights)
     try:
@@ -303,8 +344,8 @@ def profile_stage(tracking: Tracking, orientation: Orientation, settings: SliceS
 
         curve = curve_for(s.diameter_mm, s.gap_mm)
         porthole = lambda rho_view: k_of_rho_view(rho_view, curve)  # k(rho) per layer
-    prof = build_profile(tz, vx, vz, np.repeat(fz - z0, hc.astype(np.int64)), tracking.n_frames_located, poly_z,
-                         s.diameter_mm, s.gap_mm, s.layer_mm, porthole)
+    prof = build_profile(tz, vx, vz, fz - z0, tracking.n_frames_located, poly_z,
+                         s.diameter_mm, s.gap_mm, s.layer_mm, porthole, feature_weights=hc.astype(np.float64))
     edges = layer_edges(max(tz.max(), 0.0), poly_z[:, 1].min(), s.layer_mm)
     agree, p = halves_agree(tz, vx, w["t_frame"], edges, tracking.n_frames)
     windows = dict(w, z_mm=tz, vx_mm_per_s=vx, vz_mm_per_s=vz)
@@ -324,7 +365,7 @@ def needed_frames(n: int, settings: SliceSettings) -> np.ndarray:
     decoded or located."""
     w = settings.link.window
     k = np.arange(n) // w
-    return (k % max(1, settings.stride) == 0) | (k % max(1, int(round(1 / settings.frame_fraction))) == 0)
+    return (k % max(1, settings.stride) == 0) | (k % histogram_every(settings.frame_fraction) == 0)
 
 
 def window_crop(window_pts: list[np.ndarray], shape: tuple[int, int], margin: float):
@@ -390,12 +431,15 @@ def locate_frames(frames: Iterable[np.ndarray | None], shape: tuple[int, int], s
         yield from done
 
 
-def slice_stages(settings: SliceSettings, feature_sink=None, track_sink=None) -> list[Stage]:
-    """The stages of a slice run, in order (frames and locate are streamed inside track)."""
+def slice_stages(settings: SliceSettings, feature_sink=None, track_sink=None,
+                 frame_name: Callable[[int], str] | None = None) -> list[Stage]:
+    """The stages of a slice run, in order (frames and locate are streamed inside track).
+    ``frame_name``: frame index -> its name in messages (the file it comes from)."""
 
     def track(frames, shape, clock):
+        check_memory(shape, settings)  # before the first frame is located
         located = locate_frames(timed(frames, "frames", clock), shape, settings, clock)
-        return {"tracking": track_frames(located, shape, settings, feature_sink, track_sink)}
+        return {"tracking": track_frames(located, shape, settings, feature_sink, track_sink, frame_name)}
 
     asdict = lambda x: {k: getattr(x, k) for k in x.__dataclass_fields__}
     return [
@@ -413,10 +457,16 @@ def slice_stages(settings: SliceSettings, feature_sink=None, track_sink=None) ->
 
 
 def analyse_slice(frames: Iterable[np.ndarray], shape: tuple[int, int], settings: SliceSettings,
-                  feature_sink=None, track_sink=None) -> SliceResult:
-    """Run the whole slice analysis on a stream of frames."""
+                  feature_sink=None, track_sink=None, frame_name: Callable[[int], str] | None = None) -> SliceResult:
+    """Run the whole slice analysis on a stream of frames.
+
+    ``frame_name`` (frame index -> name, e.g. a frame source's ``name``) names the frame in
+    messages; by default the stream's own source's, when it is a read-ahead of one.
+    """
+    if frame_name is None:
+        frame_name = getattr(frames, "name", None) or getattr(getattr(frames, "source", None), "name", None)
     clock = Clock()
-    out, clock = run_stages(slice_stages(settings, feature_sink, track_sink),
+    out, clock = run_stages(slice_stages(settings, feature_sink, track_sink, frame_name),
                             {"frames": frames, "shape": shape, "clock": clock}, clock)
     return result_of(out, clock)
 
@@ -471,7 +521,7 @@ def write_tracking(f, tracking: Tracking) -> None:
     from pipeline.store.writer import write
 
     g = f["slice"]
-    write(g, "centre_histogram", tracking.histogram, "1", oversample=HIST_OVERSAMPLE)
+    write(g, "centre_histogram", tracking.histogram, "1", oversample=tracking.scale)
     g.attrs["n_frames_located"] = tracking.n_frames_located
     g.attrs["n_features"] = tracking.n_features
     g.attrs["frame_shape"] = np.array(tracking.shape)
@@ -482,5 +532,6 @@ def read_tracking(f) -> Tracking:
     g = f["slice"]
     windows = {k: g["windows"][k][:] for k in RAW_WINDOW_COLUMNS}
     shape = tuple(int(v) for v in g.attrs["frame_shape"])
-    return Tracking(windows, g["centre_histogram"][:], int(g.attrs["n_frames"]), int(g.attrs["n_frames_located"]),
-                    int(g.attrs["n_features"]), shape)
+    hist = g["centre_histogram"]
+    return Tracking(windows, hist[:], int(g.attrs["n_frames"]), int(g.attrs["n_frames_located"]),
+                    int(g.attrs["n_features"]), shape, float(hist.attrs.get("oversample", HIST_OVERSAMPLE)))

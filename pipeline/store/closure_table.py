@@ -17,6 +17,7 @@ import pandas as pd
 from closures.table import ClosureTable, RunRecord, build_table, drum_centre, units_of
 
 from pipeline.errors import InputError
+from pipeline.store.results import check_output, require
 from pipeline.store.writer import write, write_fitted
 
 
@@ -29,8 +30,15 @@ def read_run(path: str | Path) -> RunRecord:
     """One output's row for the closure table, its F1F2 rows and its measured profile (drum runs).
 
     Reads ``/slice`` attrs (slice results), ``/closures`` attrs and ``/closures/F1F2`` and
-    ``/interfaces/curvilinear`` (drum results); raises :class:`InputError` for a file that is
-    neither.
+    ``/interfaces/curvilinear`` (drum results).
+
+    Raises
+    ------
+    InputError
+        The file is not a drumflow output this version reads (root attributes and
+        ``format_version``: :func:`pipeline.store.results.check_output`, the check
+        ``load_results`` makes), is neither a slice nor a drum result, lacks an attribute or
+        dataset the table needs (named), or cannot be read (a damaged file).
     """
     path = Path(path)
     import h5py
@@ -40,36 +48,57 @@ def read_run(path: str | Path) -> RunRecord:
     except OSError as exc:
         raise InputError(f"{path}: not a readable HDF5 file ({exc})") from None
     with f:
+        check_output(f, path)
         if "slice" not in f and "closures" not in f:
             raise InputError(f"{path}: neither a slice nor a drum result (no /slice, no /closures)")
-        row = {"path": str(path)}
-        f12 = prof = None
-        if "slice" in f:
-            s = f["slice"]
-            row.update(kind="slice", theta_deg=float(_attr(s, "theta_deg")), R_mm=float(_attr(s, "R_mm")),
-                       R_mm_ci95=float(_attr(s, "R_mm_ci95")))
-            for k in ("gamma_dot_per_s", "lambda_creep_mm"):
-                row[k], row[k + "_ci95"] = float(_attr(s, k)), float(_attr(s, k + "_ci95"))
-            cfg = str(f.attrs.get("config", ""))
-            row["omega_rpm"] = _omega_from_config(cfg)
-        if "interfaces" in f and "closures" in f:
-            c = f["closures"]
-            row.update(kind="drum", omega_rpm=float(_attr(c, "omega_rpm")), best=str(_attr(c, "best", "")))
-            for k in ("p_a_per_s", "p_b_per_s", "mu", "eta_per_m", "mu_fitted_p", "eta_fitted_p_per_m"):
-                row[k], row[k + "_ci95"] = float(_attr(c, k)), float(_attr(c, k + "_ci95"))
-            row["rms_a_mm"], row["rms_b_mm"] = float(_attr(c, "rms_a_mm")), float(_attr(c, "rms_b_mm"))
-            row["gamma_dot_drum_per_s"] = float(_attr(c, "gamma_dot_per_s"))
-            if "F1F2" in c:
-                g = c["F1F2"]
-                f12 = pd.DataFrame({k: g[k][:] for k in ("theta_deg", "F1_mm_per_s", "F1_mm_per_s_ci95",
-                                                         "F2_per_mm_per_s", "F2_per_mm_per_s_ci95")})
-                f12["omega_rpm"] = row["omega_rpm"]
-            cv = f["interfaces/curvilinear"]
-            prof = pd.DataFrame({k: cv[k][:] for k in ("x_mm", "X_mm", "H_mm", "theta_deg", "R_mm")})
-            prof["omega_rpm"] = row["omega_rpm"]
-            row["theta_centre_deg"], row["R_centre_mm"] = drum_centre(prof.X_mm, prof.H_mm, prof.theta_deg,
-                                                                      prof.R_mm, row["omega_rpm"])
-        return RunRecord(row, f12, prof)
+        try:
+            return _read_run(f, path)
+        except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise InputError(f"{path}: a damaged or incomplete drumflow output ({first})") from None
+
+
+SLICE_NEEDS = ("theta_deg", "R_mm", "R_mm_ci95", "gamma_dot_per_s", "gamma_dot_per_s_ci95", "lambda_creep_mm",
+               "lambda_creep_mm_ci95")
+DRUM_NEEDS = ("omega_rpm", "p_a_per_s", "p_a_per_s_ci95", "p_b_per_s", "p_b_per_s_ci95", "mu", "mu_ci95",
+              "eta_per_m", "eta_per_m_ci95", "gamma_dot_per_s")
+
+
+def _read_run(f, path: Path) -> RunRecord:
+    """:func:`read_run` on the open, checked output ``f``: a missing attribute the table needs is
+    refused (naming it) rather than read as NaN."""
+    where = str(path)
+    row = {"path": str(path)}
+    f12 = prof = None
+    if "slice" in f:
+        s = f["slice"]
+        require(s, SLICE_NEEDS, where)
+        row.update(kind="slice", theta_deg=float(_attr(s, "theta_deg")), R_mm=float(_attr(s, "R_mm")),
+                   R_mm_ci95=float(_attr(s, "R_mm_ci95")))
+        for k in ("gamma_dot_per_s", "lambda_creep_mm"):
+            row[k], row[k + "_ci95"] = float(_attr(s, k)), float(_attr(s, k + "_ci95"))
+        cfg = str(f.attrs.get("config", ""))
+        row["omega_rpm"] = _omega_from_config(cfg)
+    if "interfaces" in f and "closures" in f:
+        c = f["closures"]
+        require(c, DRUM_NEEDS, where)
+        require(f["interfaces/curvilinear"], ("x_mm", "X_mm", "H_mm", "theta_deg", "R_mm"), where)
+        row.update(kind="drum", omega_rpm=float(_attr(c, "omega_rpm")), best=str(_attr(c, "best", "")))
+        for k in ("p_a_per_s", "p_b_per_s", "mu", "eta_per_m", "mu_fitted_p", "eta_fitted_p_per_m"):
+            row[k], row[k + "_ci95"] = float(_attr(c, k)), float(_attr(c, k + "_ci95"))
+        row["rms_a_mm"], row["rms_b_mm"] = float(_attr(c, "rms_a_mm")), float(_attr(c, "rms_b_mm"))
+        row["gamma_dot_drum_per_s"] = float(_attr(c, "gamma_dot_per_s"))
+        if "F1F2" in c:
+            g = c["F1F2"]
+            f12 = pd.DataFrame({k: g[k][:] for k in ("theta_deg", "F1_mm_per_s", "F1_mm_per_s_ci95",
+                                                     "F2_per_mm_per_s", "F2_per_mm_per_s_ci95")})
+            f12["omega_rpm"] = row["omega_rpm"]
+        cv = f["interfaces/curvilinear"]
+        prof = pd.DataFrame({k: cv[k][:] for k in ("x_mm", "X_mm", "H_mm", "theta_deg", "R_mm")})
+        prof["omega_rpm"] = row["omega_rpm"]
+        row["theta_centre_deg"], row["R_centre_mm"] = drum_centre(prof.X_mm, prof.H_mm, prof.theta_deg,
+                                                                  prof.R_mm, row["omega_rpm"])
+    return RunRecord(row, f12, prof)
 
 
 def _omega_from_config(text: str) -> float:

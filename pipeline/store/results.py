@@ -67,8 +67,9 @@ class SliceResults:
     Scalars as stored (mm, s, deg); ``profile`` the layer profiles (one row per layer, top
     first: z_mm, vx_mm_per_s, vx_mm_per_s_ci99, vx_std_mm_per_s, vz_mm_per_s, vx2_mm2_per_s2, rho,
     rho_view, n, area_mm2); ``windows`` one row per track window (x_px, y_px, vx_px, vy_px, length,
-    t_frame, z_mm, vx_mm_per_s, vz_mm_per_s); ``centre_histogram`` the (rows * 4, cols * 4) counts
-    of bead centres; ``attrs`` every attribute of ``/slice``.
+    t_frame, z_mm, vx_mm_per_s, vz_mm_per_s); ``centre_histogram`` the (rows * s, cols * s)
+    counts of bead centres (s the ``oversample`` attribute: 4 cells per pixel unless the frame is
+    very large); ``attrs`` every attribute of ``/slice``.
     """
 
     theta_deg: float
@@ -220,10 +221,64 @@ class SteadyDrum:
 class Results:
     """One drumflow output: the run's metadata and, where the run wrote them, its products.
 
-    ``config`` is the parsed TOML of ``config_text`` (the config the run used, overrides applied);
-    ``products`` the groups the run wrote; ``timing`` seconds per stage; ``stages`` per stage its
-    recorded action, reason and settings hash; ``closure_model`` the solver's closure parameters
-    (``/closure``); ``extra`` any other group as a DataFrame (its attributes in ``df.attrs``).
+    Built by :func:`load_results`; every product attribute is None (or empty) when the run did
+    not write that group.
+
+    Attributes
+    ----------
+    path : Path
+        The file read.
+    format_version : str
+        The file's layout version (root attribute ``format_version``, "MAJOR.MINOR").
+    drumflow_version : str
+        The drumflow version that wrote the file.
+    created : str
+        When the file was written (root attribute ``created``, ISO 8601).
+    source : str
+        The run's input: its frames or config file (``drumflow fit``: the combined outputs,
+        separated by ";"); "" when not recorded.
+    config_text : str
+        The TOML of the config the run used, overrides applied ("" for a closure table).
+    config : dict
+        ``config_text`` parsed.
+    config_hash : str
+        The hash of the config the run used.
+    products : tuple of str
+        The groups the run wrote (root attribute ``products``), in order.
+    slice : SliceResults or None
+        ``/slice``: the elementary-slice measurement (slice runs).
+    features, tracks : pandas.DataFrame or None
+        ``/features`` (frame, x_px, y_px, ...) and ``/tracks`` (track, frame, x_px, y_px, ...):
+        one row per detected bead and per tracked bead and frame; None when absent or when
+        loaded with ``tables=False``.
+    interfaces : pandas.DataFrame or None
+        ``/interfaces``: the measured interface and free surface against X (X_mm, H_mm, S_mm,
+        H_std_mm, S_std_mm; drum runs).
+    curvilinear : pandas.DataFrame or None
+        ``/interfaces/curvilinear``: the appendix C profiles (x_mm, X_mm, H_mm, theta_deg, R_mm,
+        q_mm2_per_s, valid).
+    closures : Closures or None
+        ``/closures``: the closure fits of a drum run or of a closure table.
+    solution : Solution or None
+        ``/solution``: a dynamic solver run.
+    drum : SteadyDrum or None
+        ``/drum``: the solver's steady drum.
+    closure_model : dict or None
+        ``/closure``: the solver's closure parameters (its ``[closure]`` keys, units in the names).
+    timing : dict of str to float
+        Wall time per stage (s).
+    stages : dict of str to dict
+        Per stage its recorded attributes (action, reason, settings hash and ``data_sha256``, the
+        checksum of its stored data).
+    extra : dict of str to pandas.DataFrame
+        Any other group as a DataFrame (its attributes in ``df.attrs``).
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from pipeline.store.results import Results
+    >>> [f.name for f in dataclasses.fields(Results)][:4]
+    ['path', 'format_version', 'drumflow_version', 'created']
     """
 
     path: Path
@@ -305,11 +360,7 @@ def load_results(path: str | Path, *, tables: bool = True) -> Results:
     except OSError:
         raise InputError(f"{path}: not an HDF5 file (expected a drumflow output)") from None
     with f:
-        root = attrs_of(f)
-        missing = [k for k in ROOT_ATTRS if k not in root]
-        if missing:
-            raise InputError(f"{path}: not a drumflow output (no root attribute {missing[0]!r})")
-        check_format(str(root["format_version"]), path)
+        root = check_output(f, path)
         text = str(root["config"])
         try:
             config = tomllib.loads(text)
@@ -336,6 +387,31 @@ def load_results(path: str | Path, *, tables: bool = True) -> Results:
             stages={k: attrs_of(g) for k, g in f["stages"].items()} if "stages" in f else {},
             extra={k: table(g, where) for k, g in f.items() if k not in known and isinstance(g, h5py.Group)},
         )
+
+
+def check_output(f: h5py.File, path: str | Path) -> dict[str, Any]:
+    """The root attributes of the drumflow output open in ``f``, checked: every root attribute
+    of :data:`ROOT_ATTRS` present and a ``format_version`` this version reads (:func:`check_format`).
+
+    The one check of "is this a drumflow output I can read" shared by :func:`load_results`, the
+    closure table's reader (``drumflow fit``) and ``drumflow run --update``.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the first problem found.
+    """
+    path = Path(path)
+    try:
+        root = attrs_of(f)
+    except (OSError, ValueError, RuntimeError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(f"{path}: its root attributes cannot be read (a damaged file: {first})") from None
+    missing = [k for k in ROOT_ATTRS if k not in root]
+    if missing:
+        raise InputError(f"{path}: not a drumflow output (no root attribute {missing[0]!r})")
+    check_format(str(root["format_version"]), path)
+    return root
 
 
 def check_format(version: str, path: Path) -> None:

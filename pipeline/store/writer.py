@@ -1,20 +1,28 @@
 """HDF5 output: atomic files, datasets with units, the root attributes every run writes.
 
 An output is written to a temporary file beside the target and renamed onto it only when complete,
-so an interrupted or failed run leaves no file behind and never damages an existing one.  An
-existing output is replaced only with ``force=True``.
+so an interrupted or failed run leaves no file behind and never damages an existing one.  The
+temporary file is created exclusively under a random name; an existing output is replaced only
+with ``force=True`` (or, for an update, only if it is still the file that was read), and of two
+runs publishing one new output at once the second refuses.  :func:`data_sha256` is the checksum
+of a stage's stored data that ``drumflow run --update`` verifies before reusing it.
 """
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime as _dt
+import errno
 import os
+import re
+import stat
+import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterator
 
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, StorageError
 
 if TYPE_CHECKING:  # h5py is imported where a file is opened: importing this module stays cheap
     import h5py
@@ -42,25 +50,130 @@ def check_target(path: str | Path, force: bool) -> Path:
     return path
 
 
-@contextlib.contextmanager
-def atomic_path(path: str | Path, force: bool = False) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds."""
-    path = check_target(path, force)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+def _umask() -> int:
+    """The process's file-creation mask: from ``/proc/self/status`` where there is one (reading it
+    changes nothing), else by setting it and putting it back."""
     try:
-        yield tmp
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _remove(tmp: Path) -> None:
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)
+
+
+def publish(tmp: Path, path: Path, force: bool, made: os.stat_result,
+            replaces: os.stat_result | None = None) -> None:
+    """Move the finished temporary file ``tmp`` onto ``path``.
+
+    The temporary file must still be the one created (same device and inode, a regular file):
+    a name swapped for a link while the output was written is refused.  Without ``force`` the
+    target is claimed exclusively: ``os.link`` fails if the name exists, so of two runs writing one
+    new output at once the second to finish refuses instead of replacing the first's file.  With
+    ``replaces`` (the target's status when it was read, for an update) the target must still be
+    that file, so an update does not replace an output rewritten meanwhile.
+    """
+    now = os.lstat(tmp)
+    if not stat.S_ISREG(now.st_mode) or (now.st_dev, now.st_ino) != (made.st_dev, made.st_ino):
+        raise InputError(f"{path}: the temporary file {tmp.name} was replaced while writing; nothing written")
+    if replaces is not None:
+        try:
+            cur = os.stat(path)
+        except FileNotFoundError:
+            cur = None
+        if cur is None or (cur.st_dev, cur.st_ino, cur.st_size, cur.st_mtime_ns) != (
+                replaces.st_dev, replaces.st_ino, replaces.st_size, replaces.st_mtime_ns):
+            raise InputError(f"{path}: changed while this run was updating it (another run?); not replaced")
+    if force or replaces is not None:
         os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+        return
+    taken = f"{path}: output appeared while this run was writing it (another run?); not replaced " \
+            "(use --force to replace it)"
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        raise InputError(taken) from None
+    except OSError:  # a file system without hard links: claim the name with O_EXCL, then rename onto it
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+        except FileExistsError:
+            raise InputError(taken) from None
+        os.replace(tmp, path)
+        return
+    _remove(tmp)
 
 
 @contextlib.contextmanager
-def atomic_h5(path: str | Path, force: bool = False) -> Iterator[h5py.File]:
-    """Open a temporary HDF5 file for writing; it becomes ``path`` only when the block completes."""
+def atomic_path(path: str | Path, force: bool = False, *,
+                replaces: os.stat_result | None = None) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; it becomes ``path`` only if the block succeeds.
+
+    The temporary file is created exclusively (``tempfile.mkstemp``: a random name, ``O_EXCL``,
+    so a file or link planted beside the target is never written through) in the target's folder,
+    with the permissions a new file gets under the umask.  It is removed on any exception,
+    ``KeyboardInterrupt`` and ``SystemExit`` included.  Without ``force`` an existing target is
+    refused before and when publishing (:func:`publish`); ``replaces``: see :func:`publish`.
+    """
+    path = check_target(path, force or replaces is not None)
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
+    except OSError as exc:
+        raise storage_error(exc, path) or exc from None
+    tmp = Path(name)
+    try:
+        try:
+            made = os.fstat(fd)
+            os.fchmod(fd, 0o666 & ~_umask())
+        finally:
+            os.close(fd)
+        yield tmp
+        publish(tmp, path, force, made, replaces)
+    except BaseException as exc:
+        _remove(tmp)
+        problem = storage_error(exc, path) if isinstance(exc, (OSError, RuntimeError)) else None
+        if problem is not None:
+            raise problem from None
+        raise
+
+
+STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG, errno.EIO}
+"""The errors of the storage itself (full, read-only, not permitted, too large, failing): the
+user's to act on, so they end in one line."""
+
+
+def storage_error(exc: BaseException, path: Path) -> StorageError | None:
+    """The one-line :class:`~pipeline.errors.StorageError` for a write of ``path`` that failed
+    because of its storage, or None for any other error.
+
+    h5py reports the operating system's error inside its message (``errno = 28``) rather than in
+    ``exc.errno``, so both are read.
+    """
+    code = getattr(exc, "errno", None)
+    if code not in STORAGE_ERRNOS:
+        found = re.search(r"errno = (\d+)", str(exc))
+        code = int(found.group(1)) if found else None
+    if code not in STORAGE_ERRNOS:
+        return None
+    return StorageError(f"{path}: cannot write it ({os.strerror(code)}); an existing output there is unchanged",
+                        code)
+
+
+@contextlib.contextmanager
+def atomic_h5(path: str | Path, force: bool = False, *,
+              replaces: os.stat_result | None = None) -> Iterator[h5py.File]:
+    """Open a temporary HDF5 file for writing; it becomes ``path`` only when the block completes
+    (:func:`atomic_path`: exclusive temporary file, removed on any exception)."""
     import h5py
 
-    with atomic_path(path, force) as tmp:
+    with atomic_path(path, force, replaces=replaces) as tmp:
         with h5py.File(tmp, "w") as f:
             yield f
 
@@ -70,7 +183,7 @@ def write(group: h5py.Group, name: str, data, units: str, compress: bool = True,
 
     Datasets of more than 4096 values are gzip (level 1) + shuffle compressed unless ``compress`` is
     False: for per-track measurements (float64 whose low bits are noise) that gains ~10 % of the
-    size for ~7 ms per 40 000 values."""
+    size at a small cost in write time."""
     arr = np.asarray(data)
     kw = {"compression": "gzip", "compression_opts": 1, "shuffle": True} if compress and arr.size > 4096 else {}
     ds = group.create_dataset(name, data=arr, **kw)
@@ -201,3 +314,129 @@ class ColumnWriter:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+
+
+# --------------------------------------------------------------------------------------------
+# checksums of stored data
+
+
+@dataclasses.dataclass(frozen=True)
+class Stored:
+    """One HDF5 group's share of a stage's stored data, for :func:`data_sha256`.
+
+    Parameters
+    ----------
+    path : str
+        The group.
+    datasets : tuple of str or None
+        The group's datasets included (None: every dataset; ``()``: none).  Each is hashed with
+        its dtype, shape, values and attributes.
+    attrs : tuple of str or None
+        The group's attributes included (None: every attribute; ``()``: none).
+    exclude : tuple of str
+        Names left out when ``datasets`` or ``attrs`` is None (and sub-groups not walked).
+    recursive : bool
+        Also include every sub-group (all of its datasets and attributes), except ``exclude``.
+    optional : bool
+        The group may be absent (its absence is part of the checksum); else its absence, or the
+        absence of a named dataset or attribute, raises ``KeyError``.
+    """
+
+    path: str
+    datasets: tuple[str, ...] | None = None
+    attrs: tuple[str, ...] | None = None
+    exclude: tuple[str, ...] = ()
+    recursive: bool = False
+    optional: bool = False
+
+
+HASH_BLOCK = 1 << 20  # values per read while hashing a dataset: memory stays bounded
+
+
+def _hash_value(h, value) -> None:
+    """Feed an attribute value or a block of a dataset into ``h`` in a canonical form: strings
+    as UTF-8 with their lengths, numbers as dtype, shape and bytes."""
+    if isinstance(value, (bytes, str)):
+        b = value.encode("utf-8", "surrogateescape") if isinstance(value, str) else value
+        h.update(b"s%d:" % len(b) + b)
+        return
+    arr = np.asarray(value)
+    if arr.dtype.kind in "OUS":
+        h.update(b"a%r:" % (arr.shape,))
+        for v in arr.ravel().tolist():
+            _hash_value(h, v if isinstance(v, (bytes, str)) else str(v))
+        return
+    arr = np.ascontiguousarray(arr)
+    h.update(f"n{arr.dtype.str}{arr.shape}:".encode())
+    h.update(arr.tobytes())
+
+
+def _hash_attrs(h, obj, names) -> None:
+    for name in names:
+        h.update(b"@" + name.encode() + b"=")
+        _hash_value(h, obj.attrs[name])
+
+
+def _hash_dataset(h, ds) -> None:
+    h.update(f"D{ds.name}|{ds.dtype.str}|{ds.shape}:".encode())
+    if ds.shape and len(ds.shape) >= 1 and ds.shape[0] > 0:
+        step = max(1, HASH_BLOCK // max(1, int(np.prod(ds.shape[1:]))))
+        for i in range(0, ds.shape[0], step):
+            _hash_value(h, ds[i:i + step])
+    elif not ds.shape:
+        _hash_value(h, ds[()])
+    _hash_attrs(h, ds, sorted(ds.attrs))
+
+
+def _hash_group(h, g, part: Stored, top: bool) -> None:
+    import h5py
+
+    datasets = part.datasets if top else None
+    attrs = part.attrs if top else None
+    exclude = part.exclude if top else ()
+    names = sorted(k for k in g if isinstance(g[k], h5py.Dataset) and k not in exclude) if datasets is None \
+        else list(datasets)
+    anames = sorted(k for k in g.attrs if k not in exclude) if attrs is None else list(attrs)
+    h.update(f"G{g.name}:".encode())
+    _hash_attrs(h, g, anames)
+    for name in names:
+        if name not in g or not isinstance(g[name], h5py.Dataset):
+            raise KeyError(f"{g.name}/{name}")
+        _hash_dataset(h, g[name])
+    if part.recursive:
+        for name in sorted(k for k in g if isinstance(g[k], h5py.Group) and k not in exclude):
+            _hash_group(h, g[name], part, top=False)
+
+
+def data_sha256(f: h5py.File, parts: tuple[Stored, ...]) -> str:
+    """The SHA-256 (hex) of a stage's stored data in ``f``: ``parts`` in their order, within each
+    group its attributes and datasets sorted by name, each dataset as dtype, shape, values (read in
+    blocks of :data:`HASH_BLOCK` values) and attributes.
+
+    The checksum depends on the values only, not on chunking or compression, so a copied or
+    re-compressed group keeps it.
+
+    Raises
+    ------
+    KeyError
+        A required group, dataset or attribute is missing (the message names it).
+    OSError, ValueError, RuntimeError
+        Stored bytes that HDF5 cannot read (a damaged file).
+    """
+    import hashlib
+
+    import h5py
+
+    h = hashlib.sha256()
+    for part in parts:
+        obj = f.get(part.path)
+        if obj is None or not isinstance(obj, h5py.Group):
+            if part.optional and obj is None:
+                h.update(f"absent {part.path};".encode())
+                continue
+            raise KeyError(part.path)
+        for name in part.attrs or ():
+            if name not in obj.attrs:
+                raise KeyError(f"{part.path} attribute {name}")
+        _hash_group(h, obj, part, top=True)
+    return h.hexdigest()

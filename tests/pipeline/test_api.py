@@ -83,23 +83,34 @@ def test_batch_numbers_frames_as_the_movie_does(rendered, features):
     pd.testing.assert_frame_equal(part, same)
 
 
-def test_link_follows_the_rendered_beads_window_by_window(rendered, features):
+def true_ids(t: pd.DataFrame, truth: list[dict]) -> np.ndarray:
+    """The true bead id of each row of a tracks table (-1 where no visible bead is near)."""
+    ids = np.full(len(t), -1)
+    for k in range(len(truth)):
+        rows = np.flatnonzero(t["frame"].to_numpy() == k)
+        i, j, _ = match(t.iloc[rows], truth[k])
+        ids[rows[i]] = truth[k]["id"][j]
+    return ids
+
+
+@pytest.mark.parametrize("join", [True, False])
+def test_link_follows_the_rendered_beads(rendered, features, join):
     _, truth = rendered
-    t = pipeline.link(features, D_PX / 2)
+    t = pipeline.link(features, D_PX / 2, join_windows=join)
     assert {"particle", "frame", "x", "y", "mass"} <= set(t.columns)
     assert not t.duplicated(["particle", "frame"]).any()
     per = t.groupby("particle")["frame"].agg(["min", "max", "count"])
     assert (per["count"] >= 5).all() and (per["count"] == per["max"] - per["min"] + 1).all()  # contiguous
-    assert (per["min"] // 10 == per["max"] // 10).all()           # no track crosses a window
-    assert len(per) > 300
-    # each particle is one true bead
-    ids = np.full(len(t), -1)
-    for k in range(30):
-        rows = np.flatnonzero(t["frame"].to_numpy() == k)
-        i, j, _ = match(t.iloc[rows], truth[k])
-        ids[rows[i]] = truth[k]["id"][j]
+    crossing = (per["min"] // 10 != per["max"] // 10).mean()
+    if join:
+        assert crossing > 0.3                                     # most long tracks go on across windows
+    else:
+        assert crossing == 0                                      # the paper's disjoint windows
+    assert len(per) > 200
+    # each particle is one true bead, joined across windows or not
+    ids = true_ids(t, truth)
     pure = pd.Series(ids).groupby(t["particle"]).agg(lambda s: (s == s.mode()[0]).mean())
-    assert pure.mean() > 0.99
+    assert pure.mean() > 0.99 and pure.min() > 0.5
 
 
 def test_link_is_the_scene_runs_linker(rendered, features):
@@ -112,7 +123,7 @@ def test_link_is_the_scene_runs_linker(rendered, features):
     track_frames(((k, locate_frame(f, settings)) for k, f in enumerate(frames)), frames.shape[1:], settings,
                  track_sink=lambda **c: parts.append(c))
     got = {key: np.concatenate([c[key] for c in parts]) for key in parts[0]}
-    t = pipeline.link(features, settings.link.search_px, tolerance=settings.link.tolerance_px)
+    t = pipeline.link(features, settings.link.search_px, tolerance=settings.link.tolerance_px, join_windows=False)
     assert len(t) == len(got["frame"]) and t["particle"].nunique() == len(np.unique(got["track"]))
     ours = t.sort_values(["particle", "frame"])
     theirs = np.lexsort((got["frame"], got["track"]))
@@ -129,11 +140,29 @@ def test_trackpys_functions_take_links_table(features):
     assert len(trackpy.filter_stubs(t, 8)) < len(t)
     drift = trackpy.compute_drift(t)
     assert list(drift.columns) == ["y", "x"] and drift.index.max() == 29
+    assert list(drift.index) == list(range(1, 30))               # every step, across windows too
     assert drift["x"].iloc[-1] > 1.0                              # the layer flows to the right
     first = t[t["frame"] < 10]                                    # one window: quick
     msd = trackpy.emsd(first, mpp=PX, fps=FPS, max_lagtime=5)
     assert len(msd) == 5 and (msd > 0).all() and msd.is_monotonic_increasing
     assert trackpy.imsd(first, PX, FPS, max_lagtime=3).shape[1] == first["particle"].nunique()
+
+
+def test_drift_of_links_table_is_the_drift_of_the_true_trajectories(rendered, features):
+    """trackpy.compute_drift on link's table equals it on the same rows labelled by true bead: the
+    steps across window boundaries are in it (with the paper's disjoint windows they are lost)."""
+    import trackpy
+
+    _, truth = rendered
+    t = pipeline.link(features, D_PX / 2)
+    ids = true_ids(t, truth)
+    ok = ids >= 0
+    labelled = t[ok].assign(particle=ids[ok])
+    ours, true = trackpy.compute_drift(t[ok]), trackpy.compute_drift(labelled)
+    assert len(ours) == len(true) == 29
+    np.testing.assert_allclose(ours.to_numpy(), true.to_numpy(), atol=0.02 * abs(true["x"].iloc[-1]))
+    apart = trackpy.compute_drift(pipeline.link(features, D_PX / 2, join_windows=False))
+    assert 10 not in apart.index and 20 not in apart.index     # no particle spans those steps
 
 
 def test_link_takes_trackpys_features_and_drumflows(rendered, features):

@@ -20,7 +20,7 @@ OUT_FILE = {"run", "locate", "fit", "solve", "porthole"}
 OUT_DIR = {"render", "demo", "report", "bench"}
 # every metavar a command may show, positional or option
 VOCABULARY = {"OUT.h5", "DIR", "KEY=VALUE", "FRAMES", "CONFIG.toml", "SCENE.toml", "SCENE.toml|FRAMES",
-              "MM", "PX", "HZ", "N", "ADDRESS", "STAGE", "LO", "HI"}
+              "MM", "PX", "HZ", "N", "S", "ADDRESS", "PEM", "STAGE", "LO", "HI"}
 
 
 def help_of(argv: list[str]) -> str:

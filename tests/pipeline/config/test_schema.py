@@ -65,3 +65,30 @@ def test_overrides_and_round_trip(tmp_path):
     assert config_hash(doc) == config_hash(dict(reversed(list(doc.items()))))
     with pytest.raises(ConfigError, match="expected KEY=VALUE"):
         parse_override("nonsense")
+
+
+@pytest.mark.parametrize("key, value", [
+    ("beads__diameter_mm", 1e300), ("locate__size_px", 1e300), ("profile__frame_fraction", 1e-300),
+    ("binarise__background_px", 2 ** 63 - 1), ("track__window", 10 ** 27), ("scene__fps", 1e300),
+    ("profile__layer_mm", 1e300), ("drum__omega_rpm", -1e300), ("interfaces__burst_frames", 10 ** 9),
+    ("closure__n_boot", 10 ** 12),
+])
+def test_every_number_has_an_upper_limit(key, value):
+    # a finite but absurd value (1e300 px, 2^63 - 1 px) would overflow an allocation or an int cast
+    table, name = key.split("__")
+    with pytest.raises(ConfigError, match=rf"{table}\.{name} = \S+ is out of range"):
+        scene_from_doc(doc_with(**{key: value}))
+
+
+@pytest.mark.parametrize("key, value", [("gamma_dot_per_s", 1e300), ("mu", 1e300), ("eta_per_m", 1e300)])
+def test_closure_parameters_have_upper_limits_in_configs(key, value):
+    from pipeline.config.closure import make_model
+
+    with pytest.raises(ConfigError, match=rf"closure\.{key} = \S+ is out of range \(must be <="):
+        make_model("bonamy", {key: value})
+    make_model("bonamy", {key: 1.0})
+
+
+def test_an_integer_beyond_64_bits_is_refused_naming_the_key():
+    with pytest.raises(ConfigError, match=r"track\.window = 1{400}0* is out of range"):
+        scene_from_doc(doc_with(track__window=int("1" * 400)))

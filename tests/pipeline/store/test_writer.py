@@ -65,3 +65,45 @@ def test_write_compresses_large_datasets_unless_told_not_to(tmp_path):
         assert noise.compression is None and small.compression is None
         np.testing.assert_array_equal(noise[...], f["noise"][...])
         assert noise.attrs["units"] == "px"
+
+
+def test_data_checksum_covers_values_attributes_and_shape_not_storage(tmp_path):
+    from pipeline.store.writer import Stored, data_sha256
+
+    rng = np.random.default_rng(2)
+    x, names = rng.normal(size=5000), np.array(["a", "bb"], dtype=h5py.string_dtype())
+    parts = (Stored("/g"), Stored("/g/sub", attrs=("k",)), Stored("/absent", optional=True))
+
+    def make(path, **kw):
+        with h5py.File(path, "w") as f:
+            g = f.create_group("g")
+            g.attrs["theta_deg"] = 35.0
+            g.attrs["range_mm"] = np.array([1.0, 2.0])
+            write(g, "x", x, "mm", **kw)
+            g.create_dataset("names", data=names)
+            s = g.create_group("sub")
+            s.attrs["k"] = "v"
+            s.attrs["ignored"] = 1
+        with h5py.File(path) as f:
+            return data_sha256(f, parts)
+
+    plain = make(tmp_path / "a.h5", compress=False)
+    assert plain == make(tmp_path / "b.h5") and len(plain) == 64  # gzip or not: the same values
+    with h5py.File(tmp_path / "b.h5", "r+") as f:
+        f["g/sub"].attrs["ignored"] = 2          # not part of the checksum
+        assert data_sha256(f, parts) == plain
+    edits = (lambda f: f["g"].attrs.__setitem__("theta_deg", 36.0),
+             lambda f: f["g/x"].__setitem__(0, 0.0),
+             lambda f: f["g/x"].attrs.__setitem__("units", "px"),
+             lambda f: f["g/names"].__setitem__(1, "bc"),
+             lambda f: f["g/sub"].attrs.__setitem__("k", "w"),
+             lambda f: f.create_group("absent"))
+    for i, edit in enumerate(edits):
+        make(tmp_path / f"e{i}.h5")
+        with h5py.File(tmp_path / f"e{i}.h5", "r+") as f:
+            edit(f)
+            assert data_sha256(f, parts) != plain, i
+    with h5py.File(tmp_path / "a.h5", "r+") as f:
+        del f["g/sub"]
+        with pytest.raises(KeyError, match="/g/sub"):
+            data_sha256(f, parts)
