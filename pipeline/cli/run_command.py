@@ -75,6 +75,10 @@ def main(args: argparse.Namespace) -> int:
 
     if args.plan:
         from pipeline.run.planner import format_plan, plan
+        from pipeline.store.writer import check_target
+
+        if not args.update:
+            check_target(out, args.force)  # the plan of a run that would refuse is that refusal
 
         print(f"plan for {out} ({scene.scene.kind} scene{', update' if args.update and out.exists() else ''}):")
         print(format_plan(plan(scene, out, args.update and out.exists(), force=args.force)))

@@ -270,7 +270,8 @@ def check_unique(jobs: list[Job], scenes: list[Scene] | None = None) -> None:
     seen: dict[tuple, str] = {}
     for i, job in enumerate(jobs):
         if job.out in outs:
-            raise ConfigError(f"two scenes would write the same output {job.out}")
+            raise ConfigError(f"two scenes would write the same output {job.out} (outputs are named after "
+                              "their configs: list them in a campaign file with [[scenes]] name = \"...\")")
         outs.add(job.out)
         key = scene_key(scenes[i] if scenes is not None else job.scene())
         if key in seen:

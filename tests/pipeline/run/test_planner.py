@@ -59,3 +59,16 @@ def test_products_not_asked_for_are_not_stored(scene_path, tmp_path):
         assert f.attrs["products"].split(",") == ["slice", "timing", "frames"]
     # asking for them later makes the update re-track
     assert actions(plan(load_scene(scene_path), out, update=True))["track"] == "run"
+
+
+def test_the_plan_onto_an_existing_output_is_the_run_s_refusal(scene_path, tmp_path, capsys):
+    from pipeline.cli.main import main
+
+    out = tmp_path / "out.h5"
+    out.write_text("an earlier result")
+    assert main(["run", str(scene_path), "--out", str(out), "--plan"]) == 2  # as the run itself would
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "output exists" in err[0] and "--force" in err[0]
+    assert main(["run", str(scene_path), "--out", str(out), "--plan", "--force"]) == 0
+    assert "track        run" in capsys.readouterr().out
+    assert out.read_text() == "an earlier result"                 # a plan writes nothing
