@@ -84,8 +84,10 @@ def test_ctrl_c_stops_cleanly(campaign, tmp_path):
     many = tmp_path / "many.toml"
     many.write_text(f'[campaign]\ntemplate = "{(campaign.parent / "movie" / "scene.toml").as_posix()}"\n'
                     '[sweep]\n"track.window" = [6, 7, 8, 9, 10, 11, 12, 13]\n')
+    # as a foreground command gets Ctrl-C: a test run started in the background inherits SIGINT ignored
     proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli.main", "batch", str(many), "--out-dir", str(out), "-q"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while time.time() < deadline and not list(out.glob("*.h5")):
         time.sleep(0.05)
