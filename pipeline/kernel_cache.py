@@ -87,10 +87,21 @@ def sha256(path: Path) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
+def ownership_fault(st: os.stat_result) -> str | None:
+    """Why a file is not the user's own to trust (not a regular file, another user's, writable by
+    group or others), or None."""
+    if not stat.S_ISREG(st.st_mode):
+        return "not a regular file"
+    if st.st_uid != os.getuid():
+        return "not owned by the user"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return "writable by others"
+    return None
+
+
 def _mine(st: os.stat_result) -> bool:
     """A regular file owned by the current user and writable by no group or other user."""
-    return (stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid()
-            and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH))
+    return ownership_fault(st) is None
 
 
 def read_manifest(directory: Path) -> dict[str, dict]:
@@ -140,12 +151,9 @@ def whole_pickles(path: Path, count: int) -> bool:
 
 def fault(path: Path, st: os.stat_result, dir_st: os.stat_result, recorded: dict | None) -> str | None:
     """Why a cache file must not be loaded, or None when it verifies."""
-    if not stat.S_ISREG(st.st_mode):
-        return "not a regular file"
-    if st.st_uid != os.getuid():
-        return "not owned by the user"
-    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
-        return "writable by others"
+    owner = ownership_fault(st)
+    if owner:
+        return owner
     if dir_st.st_mode & stat.S_IWOTH:
         return "in a directory writable by others"
     if isinstance(recorded, dict) and recorded.get("mtime_ns") == st.st_mtime_ns:

@@ -607,11 +607,7 @@ def run_batch(jobs: list[Job], *, workers: int = 0, scheduler: str | None = None
                     status, reason = "failed", str(exc)
                 except InputError as exc:
                     status, reason = "failed", str(exc)
-                except OSError as exc:
-                    if exc.errno in STOP_ERRNOS:
-                        done = sum(o.status == "done" for o in outcomes.values())
-                        raise BatchStopped(f"{job.out}: {exc.strerror or exc}: the batch stops here ({done} scene(s) "
-                                           "written before it; finished outputs are intact, no partial file)") from None
+                except OSError as exc:  # not the storage's (atomic_path turns those into StorageError)
                     status, reason = "failed", f"{job.out}: cannot write ({exc.strerror or exc})"
         outcomes[job.name] = Outcome(job.name, status, reason, job.out)
         bar.update(1)

@@ -23,40 +23,12 @@ DOC = {"scene": {"kind": "slice", "frames": "frames", "fps": 1000.0, "pixel_size
        "beads": {"diameter_mm": 3.0}, "drum": {"gap_mm": 7.0},
        "render": {"seed": 7, "n_frames": 24}}
 
-PLANE = """
-[solver]
-problem = "plane"
-length_mm = 100.0
-cells = 50
-t_end_s = 0.2
-cfl = 0.5
-save_every_s = 0.05
-[bed]
-theta_deg = 30.0
-[initial]
-R_mm = 5.0
-bump_mm = 2.0
-bump_width_mm = 10.0
-[closure]
-model = "bonamy"
-gamma_dot_per_s = 34.0
-mu = 0.435
-eta_per_m = 10.0
-"""
+# the small solver configs these tests share (an incline and a heap fed from the top)
+DATA = Path(__file__).resolve().parents[1] / "data" / "solve"
 
-HEAP = """
-[solver]
-problem = "heap"
-length_mm = 200.0
-cells = 100
-t_end_s = 0.3
-[bed]
-theta_deg = 26.0
-[initial]
-q_in_mm2_per_s = 2051.0
-[closure]
-model = "bonamy"
-"""
+PLANE = (DATA / "plane.toml").read_text()
+
+HEAP = (DATA / "heap.toml").read_text()
 
 DRUM = """
 [solver]
