@@ -348,21 +348,6 @@ def expected_config_hashes(scene: Scene, stored_config: str | None) -> set[str]:
     return out
 
 
-def same_values(scene: Scene, stored_config: str | None) -> bool:
-    """Whether an output's stored config (root attr ``config``) has the values of ``scene``:
-    configs are compared by value, not text (``omega_rpm = 3`` and ``3.0`` are one config;
-    :func:`pipeline.run.planner.values_hash`), the frame rate filled in as a run fills it."""
-    from pipeline.config.scene import with_fps
-    from pipeline.run.planner import stored_scene, values_hash
-
-    other = stored_scene(stored_config, base=scene.base) if stored_config else None
-    if other is None:
-        return False
-    if scene.scene.fps is None and other.scene.fps is not None:
-        scene = with_fps(scene, other.scene.fps)
-    return values_hash(scene) == values_hash(other)
-
-
 def check_output(f: h5py.File, job: Job, scene: Scene | None = None, *,
                  by_value: bool = False) -> tuple[str, str] | None:
     """Does the open HDF5 file ``f`` hold the output of ``job``?  None if it does, else (what, why).
@@ -373,9 +358,10 @@ def check_output(f: h5py.File, job: Job, scene: Scene | None = None, *,
     (against ``job.inputs``) and ``products``, every product listed being there, and the groups
     every output of the scene's kind holds (:data:`KIND_PRODUCTS`, and ``/features`` and
     ``/tracks`` when the config asks for them).  ``by_value``: a config of another text but the
-    same values is the same config (:func:`same_values`), as for an output already on disk; a
-    worker's result must carry the job's own hash.
+    same values is the same config (:func:`pipeline.run.planner.same_values`), as for an output
+    already on disk; a worker's result must carry the job's own hash.
     """
+    from pipeline.run.planner import same_values
     from pipeline.store.writer import FORMAT_VERSION
 
     scene = scene or job.scene()

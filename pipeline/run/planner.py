@@ -128,6 +128,20 @@ def stored_scene(text: str, base: Path = Path("."), source: str = "") -> Scene |
         return None
 
 
+def same_values(scene: Scene, stored_config: str | None) -> bool:
+    """Whether a config stored in an output (root attr ``config``) has the values of ``scene``:
+    configs are compared by value, not text (``omega_rpm = 3`` and ``3.0`` are one config;
+    :func:`values_hash`), with the frame rate filled in as a run fills it from the camera file."""
+    other = stored_scene(stored_config, scene.base, scene.source) if stored_config else None
+    if other is None:
+        return False
+    if scene.scene.fps is None and other.scene.fps is not None:
+        from pipeline.config.scene import with_fps
+
+        scene = with_fps(scene, other.scene.fps)
+    return values_hash(scene) == values_hash(other)
+
+
 def identity_of(kind, frames: str | Path, doc: dict) -> dict:
     """A scene identity (:func:`scene_identity`) from its kind, frames path and raw config data."""
     identity = {"kind": kind, "frames": str(Path(frames).resolve())}

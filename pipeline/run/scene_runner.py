@@ -324,22 +324,15 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
 
 
 def stored_values_match(out: Path, scene: Scene) -> bool:
-    """Whether the config stored in ``out`` has the values of ``scene``'s config (compared as
-    parsed, normalised values, not as text)."""
+    """Whether the config stored in ``out`` has the values of ``scene``'s config
+    (:func:`pipeline.run.planner.same_values`)."""
     import h5py
 
-    from pipeline.run.planner import stored_scene, values_hash
+    from pipeline.run.planner import same_values
 
     try:
         with h5py.File(out, "r") as f:
             text = f.attrs.get("config", "")
     except OSError:
         return False
-    stored = stored_scene(text.decode() if isinstance(text, bytes) else str(text), scene.base, scene.source)
-    if stored is None:
-        return False
-    if scene.scene.fps is None and stored.scene.fps is not None:  # the run took it from the camera file
-        from pipeline.config.scene import with_fps
-
-        scene = with_fps(scene, stored.scene.fps)
-    return values_hash(stored) == values_hash(scene)
+    return same_values(scene, text.decode() if isinstance(text, bytes) else str(text))

@@ -15,7 +15,6 @@ import pytest
 
 from pipeline.cli.main import main
 from pipeline.config.scene import load_scene
-from pipeline.errors import InputError
 from pipeline.run.scene_runner import run_scene
 from synthetic import render_movie
 
