@@ -64,8 +64,10 @@ def early_frames(scene: Scene) -> Prefetcher | None:
 
 def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previous: Path | None = None,
               frames: Prefetcher | None = None,
-              locate_threads: int = 1) -> tuple[list[str], dict, str]:
-    """Analyse a slice scene into the open HDF5 file ``f``; returns (groups, timing, summary).
+              locate_threads: int = 1) -> tuple[list[str], dict, str, dict[str, str]]:
+    """Analyse a slice scene into the open HDF5 file ``f``; returns (groups, timing, summary,
+    digests), ``digests`` the values checksums of the columns written here
+    (:meth:`pipeline.store.writer.ColumnWriter.digests`) for :func:`write_stages`.
 
     With ``steps`` from :func:`pipeline.run.planner.plan` saying ``track: reuse``, the tracks, features and
     centre histogram are taken from ``previous`` instead of the frames.  ``frames``: the scene's
@@ -79,6 +81,7 @@ def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previo
     settings = run_settings(slice_settings(scene), locate_threads)
     actions = {s.stage: s.action for s in steps or []}
     groups: list[str] = []
+    digests: dict[str, str] = {}
     t0 = time.perf_counter()
     if actions.get("track") == "reuse":
         with h5py.File(previous, "r") as old:
@@ -115,6 +118,7 @@ def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previo
                             source.shape, settings, fsink, tsink, frame_name=source.name)
         for writer in writers:
             writer.flush()
+            digests.update(writer.digests())
     wall = time.perf_counter() - t0
     groups += write_slice(f, res, settings)
     write_tracking(f, res.tracking)
@@ -128,15 +132,17 @@ def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previo
     if not res.steady:
         log.warning(f"warning: the profiles of the two halves of the movie disagree (chi-square p = {res.steady_p:.2g}): "
                     "the flow may not be steady")
-    return groups, res.timing, summary
+    return groups, res.timing, summary, digests
 
 
-def write_stages(f, steps: list, timing: dict) -> None:
+def write_stages(f, steps: list, timing: dict, digests: dict[str, str] | None = None) -> None:
     """Record each stage's action, reason and settings hash in ``/stages/<name>``, and
     ``data_sha256``: the checksum of the data the stage stored (:func:`pipeline.run.stages.stored_data`,
     :func:`pipeline.store.writer.data_sha256`), which ``--update`` verifies before reusing the stage.
 
-    Called once every product is in ``f``, so the checksums cover the data as written."""
+    Called once every product is in ``f``, so the checksums cover the data as written; ``digests``
+    (by full dataset path) are values checksums the writer computed as it wrote, used instead of
+    reading those datasets back."""
     from pipeline.run.stages import stored_data
     from pipeline.store.writer import data_sha256
 
@@ -151,7 +157,7 @@ def write_stages(f, steps: list, timing: dict) -> None:
         sg.attrs["reason"] = s.reason
         if s.stage in parts:
             try:
-                sg.attrs["data_sha256"] = data_sha256(f, parts[s.stage])
+                sg.attrs["data_sha256"] = data_sha256(f, parts[s.stage], digests)
             except KeyError:  # the stage stored nothing to verify: no checksum, never reused
                 pass
 
@@ -241,13 +247,14 @@ def analyse_into(scene: Scene, f, *, progress: bool = False, steps: list | None 
     scene, fps_source = resolve_fps(scene, source)
     steps = steps if steps is not None else plan(scene, Path("/nonexistent"), update=False)
     if scene.scene.kind == "slice":
-        groups, timing, summary = run_slice(scene, f, progress, steps, previous, frames, locate_threads)
+        groups, timing, summary, digests = run_slice(scene, f, progress, steps, previous, frames, locate_threads)
     else:
         from pipeline.drum.drum_stage import analyse_drum, write_drum
 
         result = analyse_drum(scene, progress=progress, frames=frames)
         groups = write_drum(f, result)
         timing = dict(result.timing)
+        digests = {}
         summary = result.summary() if hasattr(result, "summary") else "drum scene analysed"
     t = f.create_group("timing")
     for k, v in timing.items():
@@ -257,7 +264,7 @@ def analyse_into(scene: Scene, f, *, progress: bool = False, steps: list | None 
     if scene.scene.kind == "slice":
         write_frames_info(f, scene, fps_source, source)
         groups.append("frames")
-    write_stages(f, steps, timing)
+    write_stages(f, steps, timing, digests)
     write_root_attrs(f, config_text=scene.text, config_hash=scene.hash, source=str(scene.frames_path),
                      products=groups)
     return summary

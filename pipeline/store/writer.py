@@ -18,7 +18,7 @@ import re
 import stat
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterator
+from typing import TYPE_CHECKING, Iterator, Mapping
 
 import numpy as np
 
@@ -256,6 +256,19 @@ class ColumnWriter:
         self._first_chunk = 0  # index of the chunk the pending rows start (a chunk boundary)
         self._jobs: list = []  # (name, chunk index, future of the compressed bytes), in order
         self._pool = None
+        self._sha = {name: _values_hash() for name in self.names}  # of the rows shipped so far
+
+    def digests(self) -> dict[str, str]:
+        """``dataset name (full HDF5 path) -> SHA-256 of its values`` as :func:`values_sha256` computes
+        it from the file, for the rows appended so far: :func:`data_sha256` takes them instead of
+        reading back and decompressing what was just written."""
+        out = {}
+        for name in self.names:
+            h = self._sha[name].copy()
+            for rows in self._pending[name]:
+                h.update(np.ascontiguousarray(np.asarray(rows).astype(self._dtypes[name], copy=False)))
+            out[self.group[name].name] = h.hexdigest()
+        return out
 
     def append(self, **cols: np.ndarray) -> None:
         """Queue rows; they reach the file a chunk at a time (call :meth:`flush` at the end)."""
@@ -280,6 +293,7 @@ class ColumnWriter:
         partial = self._pending_rows - full * self.chunk
         for name in self.names:
             rows = np.concatenate(self._pending[name]).astype(self._dtypes[name], copy=False)
+            self._sha[name].update(np.ascontiguousarray(rows[:full * self.chunk]))  # rows that leave for good
             for c in range(full + (1 if final and partial else 0)):
                 block = rows[c * self.chunk:(c + 1) * self.chunk]
                 if len(block) < self.chunk:  # HDF5 stores whole chunks; the extent hides the padding
@@ -377,18 +391,36 @@ def _hash_attrs(h, obj, names) -> None:
         _hash_value(h, obj.attrs[name])
 
 
-def _hash_dataset(h, ds) -> None:
-    h.update(f"D{ds.name}|{ds.dtype.str}|{ds.shape}:".encode())
-    if ds.shape and len(ds.shape) >= 1 and ds.shape[0] > 0:
+def _values_hash():
+    import hashlib
+
+    return hashlib.sha256(b"values:")
+
+
+def values_sha256(ds: h5py.Dataset) -> str:
+    """The SHA-256 (hex) of a dataset's values: numbers as their bytes in C order (read in blocks of
+    :data:`HASH_BLOCK` values, so memory stays bounded), strings in :func:`_hash_value`'s form."""
+    h = _values_hash()
+    if not ds.shape:
+        _hash_value(h, ds[()])
+    elif ds.shape[0] > 0:
         step = max(1, HASH_BLOCK // max(1, int(np.prod(ds.shape[1:]))))
         for i in range(0, ds.shape[0], step):
-            _hash_value(h, ds[i:i + step])
-    elif not ds.shape:
-        _hash_value(h, ds[()])
+            block = ds[i:i + step]
+            if block.dtype.kind in "OUS":
+                _hash_value(h, block)
+            else:
+                h.update(np.ascontiguousarray(block))
+    return h.hexdigest()
+
+
+def _hash_dataset(h, ds, known: Mapping[str, str]) -> None:
+    h.update(f"D{ds.name}|{ds.dtype.str}|{ds.shape}:".encode())
+    h.update((known.get(ds.name) or values_sha256(ds)).encode())
     _hash_attrs(h, ds, sorted(ds.attrs))
 
 
-def _hash_group(h, g, part: Stored, top: bool) -> None:
+def _hash_group(h, g, part: Stored, top: bool, known: Mapping[str, str]) -> None:
     import h5py
 
     datasets = part.datasets if top else None
@@ -402,19 +434,21 @@ def _hash_group(h, g, part: Stored, top: bool) -> None:
     for name in names:
         if name not in g or not isinstance(g[name], h5py.Dataset):
             raise KeyError(f"{g.name}/{name}")
-        _hash_dataset(h, g[name])
+        _hash_dataset(h, g[name], known)
     if part.recursive:
         for name in sorted(k for k in g if isinstance(g[k], h5py.Group) and k not in exclude):
-            _hash_group(h, g[name], part, top=False)
+            _hash_group(h, g[name], part, top=False, known=known)
 
 
-def data_sha256(f: h5py.File, parts: tuple[Stored, ...]) -> str:
+def data_sha256(f: h5py.File, parts: tuple[Stored, ...], known: Mapping[str, str] | None = None) -> str:
     """The SHA-256 (hex) of a stage's stored data in ``f``: ``parts`` in their order, within each
-    group its attributes and datasets sorted by name, each dataset as dtype, shape, values (read in
-    blocks of :data:`HASH_BLOCK` values) and attributes.
+    group its attributes and datasets sorted by name, each dataset as dtype, shape, the checksum of
+    its values (:func:`values_sha256`) and attributes.
 
     The checksum depends on the values only, not on chunking or compression, so a copied or
-    re-compressed group keeps it.
+    re-compressed group keeps it.  ``known``: values checksums already computed by the writer
+    (:meth:`ColumnWriter.digests`, by full dataset path), used instead of reading those datasets;
+    a verification passes none, so it reads everything.
 
     Raises
     ------
@@ -427,6 +461,7 @@ def data_sha256(f: h5py.File, parts: tuple[Stored, ...]) -> str:
 
     import h5py
 
+    known = known or {}
     h = hashlib.sha256()
     for part in parts:
         obj = f.get(part.path)
@@ -438,5 +473,5 @@ def data_sha256(f: h5py.File, parts: tuple[Stored, ...]) -> str:
         for name in part.attrs or ():
             if name not in obj.attrs:
                 raise KeyError(f"{part.path} attribute {name}")
-        _hash_group(h, obj, part, top=True)
+        _hash_group(h, obj, part, top=True, known=known)
     return h.hexdigest()

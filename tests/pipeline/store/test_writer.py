@@ -107,3 +107,26 @@ def test_data_checksum_covers_values_attributes_and_shape_not_storage(tmp_path):
         del f["g/sub"]
         with pytest.raises(KeyError, match="/g/sub"):
             data_sha256(f, parts)
+
+
+def test_column_writer_digests_equal_the_values_read_back(tmp_path):
+    """The checksums the writer computes while writing (partial chunks, rows appended after a flush,
+    a dtype conversion) are those of the values in the file, so a run need not read them back."""
+    from pipeline.store.writer import ColumnWriter, Stored, data_sha256, values_sha256
+
+    rng = np.random.default_rng(3)
+    with h5py.File(tmp_path / "c.h5", "w") as f:
+        w = ColumnWriter(f.create_group("t"), {"frame": ("i4", "1"), "x_px": ("f4", "px")}, chunk=1000)
+        for n in (10, 2500, 0, 333):
+            w.append(frame=np.arange(n), x_px=rng.normal(size=n))  # float64 in, float32 stored
+        w.flush()
+        w.append(frame=np.arange(7), x_px=rng.normal(size=7))
+        w.flush()
+        digests = w.digests()
+        assert set(digests) == {"/t/frame", "/t/x_px"}
+        for name, digest in digests.items():
+            assert digest == values_sha256(f[name]), name
+        parts = (Stored("/t"),)
+        assert data_sha256(f, parts, digests) == data_sha256(f, parts)
+        f["t/x_px"][5] = 1.0  # a value the writer did not write: reading back sees it
+        assert data_sha256(f, parts) != data_sha256(f, parts, digests)
