@@ -45,15 +45,21 @@ def remove_background(frame: np.ndarray, settings: BinariseSettings) -> np.ndarr
     -------
     (rows, cols) float32 array, >= 0: bright blobs with the background removed.
     """
-    img = frame.astype(np.float32, copy=False)
-    if settings.invert:
+    integer = frame.dtype in (np.uint8, np.uint16)
+    if integer and settings.invert:
+        grey = frame.max() - frame  # exact in the frame's own dtype
+    else:
+        grey = frame
+    img = grey.astype(np.float32, copy=False)
+    if settings.invert and not integer:
         img = float(img.max()) - img
     if settings.background_px <= 0:
         return img - float(np.median(img))
     # the opening (erosion then dilation by a disc larger than a blob) is the local background; it
-    # is blurred so that its steps do not shift the centres of the highlights that sit on it
+    # is blurred so that its steps do not shift the centres of the highlights that sit on it.  On
+    # integer frames it is taken in their dtype: the same minima and maxima, ~3x faster in OpenCV
     k = disc(settings.background_px)
-    background = cv2.morphologyEx(img, cv2.MORPH_OPEN, k)
+    background = cv2.morphologyEx(grey if integer else img, cv2.MORPH_OPEN, k).astype(np.float32, copy=False)
     size = k.shape[0]
     background = cv2.blur(background, (size, size))
     return img - background

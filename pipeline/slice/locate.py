@@ -15,9 +15,13 @@ Estimators (``LocateSettings.method``), and when each applies:
   so particles merged into one blob, or sitting on a faint halo or fibre, each get their own start;
   each start is refined by the centre of mass in a disc of the particle's size, iterated to its
   fixed point (:func:`disc_centres`).  Fixed points closer than ``size_px / 2`` are one particle.
+* ``dense``: large beads filmed as discs (dark on a backlight with ``invert``, or bright), touching
+  or overlapping so that binarising merges them: distance-transform maxima split the blobs and a
+  circle is fitted to each bead's free edge (:mod:`pipeline.slice.separate`).  It works on the frame
+  itself (:func:`pipeline.slice.separate.separate_discs`), not on this module's mask and signal.
 * ``trackpy``: trackpy's own refinement from our starts (for comparison only).
-* ``auto``: ``gaussian`` below ``DISC_MIN_SIZE_PX`` (8 px), ``disc`` at and above
-  (:func:`choose_method`).  A Gaussian window of width size/3.7 is the matched filter of an
+* ``auto``: ``gaussian`` below ``DISC_MIN_SIZE_PX`` (8 px), ``disc`` from there to
+  ``DENSE_MIN_SIZE_PX`` (15 px), ``dense`` from 15 px (:func:`choose_method`).  A Gaussian window of width size/3.7 is the matched filter of an
   isolated Gaussian spot (best there), but at size 11 its sigma = 3 px window reaches neighbours
   and clutter ~8 px away; the band-passed disc is robust to them (see docs/locate.md).
 
@@ -41,8 +45,9 @@ from pipeline.slice.binarise import band_pass, disc
 
 _CROSS = np.ones((3, 3), np.uint8)
 
-METHODS = ("auto", "binary", "grey", "gaussian", "disc", "trackpy")
+METHODS = ("auto", "binary", "grey", "gaussian", "disc", "dense", "trackpy")
 DISC_MIN_SIZE_PX = 8.0  # method "auto" switches from the Gaussian window to the disc at this size
+DENSE_MIN_SIZE_PX = 15.0  # and from the disc to the dense discs' separation at this size
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,8 @@ class Features:
     y_px: np.ndarray
     mass: np.ndarray      # summed background-removed grey level (disc: window-weighted band-passed)
     area_px: np.ndarray   # binary blob area (disc: of the blob the particle was found in)
+    diameter_px: np.ndarray | None = None  # dense: each bead's diameter (px), 2 sqrt(area / pi)
+    resolved: np.ndarray | None = None     # dense: int8, 0 alone in its blob, 1 split out of a merged blob
 
     def __len__(self) -> int:
         return self.x_px.size
@@ -79,12 +86,15 @@ def choose_method(method: str, size_px: float) -> str:
 
     Below ``DISC_MIN_SIZE_PX`` (compact highlights, ~5 px) the matched Gaussian window is near the
     noise limit and one blob is one bead.  At and above it (large, blurry particles with halos,
-    neighbours merged into one blob) the ``disc`` estimator on the band-passed signal applies.
+    neighbours merged into one blob) the ``disc`` estimator on the band-passed signal applies; from
+    ``DENSE_MIN_SIZE_PX`` on, beads are discs many pixels across whose edges locate them (``dense``).
     """
     if method not in METHODS:
         raise ValueError(f"unknown locate method {method!r} (expected one of {', '.join(METHODS)})")
     if method != "auto":
         return method
+    if size_px >= DENSE_MIN_SIZE_PX:
+        return "dense"
     return "disc" if size_px >= DISC_MIN_SIZE_PX else "gaussian"
 
 
@@ -300,6 +310,9 @@ def locate(mask: np.ndarray, signal: np.ndarray, settings: LocateSettings) -> Fe
     Features with centres (x_px, y_px) in pixels.
     """
     method = choose_method(settings.method, settings.size_px)
+    if method == "dense":
+        raise ValueError("the dense estimator works on the frame itself: call "
+                         "pipeline.slice.separate.separate_discs(frame, size_px, invert)")
     if method == "disc":
         return locate_disc(mask, signal, settings)
     labels, keep, area, centroid = blobs(mask, settings)

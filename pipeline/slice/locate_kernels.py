@@ -872,3 +872,158 @@ def disc_refine(signal, x, y, radius, iters, tol):
         out[i, 1] = yc
         mass[i] = m
     return out, mass, valid
+
+
+
+@numba.njit(cache=True, nogil=True)
+def _bilinear(sig, x, y):
+    """The signal at a sub-pixel point (bilinear); -inf outside the frame."""
+    rows, cols = sig.shape
+    if x < 0 or y < 0 or x > cols - 1 or y > rows - 1:
+        return -np.inf
+    c = min(int(x), cols - 2)
+    r = min(int(y), rows - 2)
+    fx = x - c
+    fy = y - r
+    return ((1 - fy) * ((1 - fx) * sig[r, c] + fx * sig[r, c + 1])
+            + fy * ((1 - fx) * sig[r + 1, c] + fx * sig[r + 1, c + 1]))
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve3(a00, a01, a02, a11, a12, a22, b0, b1, b2):
+    """The solution of the symmetric 3 x 3 system A u = b (Cramer's rule)."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0:
+        return 0.0, 0.0, np.inf
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    return ((c00 * b0 + c01 * b1 + c02 * b2) / det, (c01 * b0 + c11 * b1 + c12 * b2) / det,
+            (c02 * b0 + c12 * b1 + c22 * b2) / det)
+
+
+@numba.njit(cache=True, nogil=True)
+def _disc_sum(sig, xc, yc, rc):
+    """The signal summed over the pixels within ``rc`` of (xc, yc)."""
+    rows, cols = sig.shape
+    m = 0.0
+    for r in range(max(int(math.floor(yc - rc)), 0), min(int(math.ceil(yc + rc)) + 1, rows)):
+        for c in range(max(int(math.floor(xc - rc)), 0), min(int(math.ceil(xc + rc)) + 1, cols)):
+            if (c - xc) ** 2 + (r - yc) ** 2 <= rc * rc:
+                m += sig[r, c]
+    return m
+
+
+@numba.njit(cache=True, nogil=True)
+def edge_circle_refine(sig, level, x, y, radius, n_rays, iters, step):
+    """Centre and radius of each disc from its free edge: a circle fitted to where rays cast from the
+    centre cross ``level`` going out (the outer edge of a filled disc or of a bright rim).
+
+    A ray that meets no such crossing between 0.6 and 1.35 radii (it runs into a touching or
+    overlapping neighbour, whose signal stays above the level) is left out, and so are crossings more
+    than 1.5 px from the fitted circle (a ray grazing the wedge between two neighbours); the fit is
+    Kasa's algebraic circle, repeated ``iters`` times from the new centre.
+
+    Returns (n, 2) centres (x, y), (n,) radii, (n,) the number of edge points of the last fit (0: no
+    fit, the start is returned), (n,) masses (the signal summed over the disc) and (n,) the RMS
+    distance of the edge points from the fitted circle (px; how round the bead is).
+    """
+    n = x.size
+    mass = np.zeros(n)
+    resid = np.full(n, np.inf)
+    out = np.empty((n, 2))
+    rad = np.empty(n)
+    used = np.zeros(n, np.int64)
+    px = np.empty(n_rays)
+    py = np.empty(n_rays)
+    ok = np.zeros(n_rays, np.bool_)
+    cosr = np.empty(n_rays)
+    sinr = np.empty(n_rays)
+    for k in range(n_rays):
+        a = 2.0 * math.pi * k / n_rays
+        cosr[k] = math.cos(a)
+        sinr[k] = math.sin(a)
+    s = np.zeros((3, 3))
+    b = np.zeros(3)
+    for i in range(n):
+        xc, yc, rc = x[i], y[i], radius[i]
+        for _ in range(iters):
+            m = 0
+            for k in range(n_rays):
+                ok[k] = False
+                t = 0.6 * rc
+                prev = _bilinear(sig, xc + t * cosr[k], yc + t * sinr[k])
+                above = prev > level
+                while t < 1.35 * rc:
+                    t2 = t + step
+                    v = _bilinear(sig, xc + t2 * cosr[k], yc + t2 * sinr[k])
+                    if v == -np.inf:
+                        break
+                    if v > level:
+                        above = True
+                    elif above and prev > level:
+                        f = (prev - level) / (prev - v)
+                        tc = t + f * step
+                        px[k] = xc + tc * cosr[k]
+                        py[k] = yc + tc * sinr[k]
+                        ok[k] = True
+                        m += 1
+                        break
+                    prev = v
+                    t = t2
+            if m < 6:
+                break
+            for rnd in range(2):
+                # Kasa fit: x^2 + y^2 + D x + E y + F = 0 (coordinates about the current centre)
+                s[:, :] = 0.0
+                b[:] = 0.0
+                cnt = 0
+                for k in range(n_rays):
+                    if not ok[k]:
+                        continue
+                    u = px[k] - xc
+                    w = py[k] - yc
+                    z = -(u * u + w * w)
+                    s[0, 0] += u * u
+                    s[0, 1] += u * w
+                    s[0, 2] += u
+                    s[1, 1] += w * w
+                    s[1, 2] += w
+                    s[2, 2] += 1.0
+                    b[0] += z * u
+                    b[1] += z * w
+                    b[2] += z
+                    cnt += 1
+                if cnt < 6:
+                    break
+                d0, d1, d2 = _solve3(s[0, 0], s[0, 1], s[0, 2], s[1, 1], s[1, 2], s[2, 2], b[0], b[1], b[2])
+                cx = -0.5 * d0
+                cy = -0.5 * d1
+                rr = cx * cx + cy * cy - d2
+                if rr <= 0:
+                    cnt = 0
+                    break
+                rr = math.sqrt(rr)
+                if rnd == 0:
+                    for k in range(n_rays):
+                        if ok[k] and abs(math.hypot(px[k] - xc - cx, py[k] - yc - cy) - rr) > 1.5:
+                            ok[k] = False
+            if cnt < 6:
+                break
+            xc += cx
+            yc += cy
+            rc = rr
+            used[i] = cnt
+            e2 = 0.0
+            for k in range(n_rays):
+                if ok[k]:
+                    e2 += (math.hypot(px[k] - xc, py[k] - yc) - rc) ** 2
+            resid[i] = math.sqrt(e2 / cnt)
+        out[i, 0] = xc
+        out[i, 1] = yc
+        rad[i] = rc
+        mass[i] = _disc_sum(sig, xc, yc, rc)
+    return out, rad, used, mass, resid
