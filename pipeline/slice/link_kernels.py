@@ -69,13 +69,17 @@ def _within(px, py, start, order, x0, y0, cell, ncx, ncy, qx, qy, r, out, cap):
 
 
 @numba.njit(cache=True, nogil=True)
-def link(px, py, off, search, tol, min_length):
+def link(px, py, off, search, tol, min_length, fdx, fdy):
     """The linking rule (module docstring) on one window; returns members (n_tracks, w) of
-    frame-local indices, -1 where absent, for the tracks of at least ``min_length`` frames."""
+    frame-local indices, -1 where absent, for the tracks of at least ``min_length`` frames, and
+    counts (2,): the link decisions refused as ambiguous, and all decisions (a bead with at least
+    one candidate).  ``fdx``, ``fdy`` (n_all,): each bead's predicted first displacement (px), the
+    centre of its start search (zeros: the bead's own position)."""
     w = off.size - 1
     n_all = off[w]
+    counts = np.zeros(2, np.int64)
     if w < 2 or n_all == 0:
-        return np.full((0, w), -1, np.int64)
+        return np.full((0, w), -1, np.int64), counts
     members = np.full((n_all, w), -1, np.int64)  # a track starts at a bead: at most n_all tracks
     x0 = y0 = np.inf
     x1 = y1 = -np.inf
@@ -86,7 +90,7 @@ def link(px, py, off, search, tol, min_length):
             y0 = min(y0, py[i])
             y1 = max(y1, py[i])
     if x0 > x1:
-        return members[:0]
+        return members[:0], counts
     nmax = 1
     for k in range(w):
         nmax = max(nmax, off[k + 1] - off[k])
@@ -124,13 +128,20 @@ def link(px, py, off, search, tol, min_length):
             target[t] = -1
             if alive[t]:
                 a = lo + members[t, k]
-                if _within(px, py, start[k + 1], order, x0, y0, cell, ncx, ncy, px[a] + vx[t], py[a] + vy[t],
-                           tol, found, 1) == 1:
+                nf = _within(px, py, start[k + 1], order, x0, y0, cell, ncx, ncy, px[a] + vx[t], py[a] + vy[t],
+                             tol, found, 1)
+                if nf >= 1:
+                    counts[1] += 1
+                if nf == 1:
                     target[t] = found[0] - lo1
                     claims[target[t]] += 1
+                elif nf > 1:
+                    counts[0] += 1
         for t in range(ntr):
             if alive[t]:
                 j = target[t]
+                if j >= 0 and claims[j] > 1:
+                    counts[0] += 1
                 if j >= 0 and claims[j] == 1:
                     a = lo + members[t, k]
                     members[t, k + 1] = j
@@ -154,8 +165,8 @@ def link(px, py, off, search, tol, min_length):
                 if held[a]:
                     continue
                 ia = lo + a
-                nc = _within(px, py, start[k + 1], order, x0, y0, cell, ncx, ncy, px[ia], py[ia], search,
-                             found, found.size)
+                nc = _within(px, py, start[k + 1], order, x0, y0, cell, ncx, ncy, px[ia] + fdx[ia], py[ia] + fdy[ia],
+                             search, found, found.size)
                 hits = 0
                 pick = -1
                 for q in range(min(nc, found.size)):
@@ -166,11 +177,17 @@ def link(px, py, off, search, tol, min_length):
                                2 * py[b] - py[ia], tol, spare, 0) > 0:
                         hits += 1
                         pick = b - lo1
-                if hits == 1 and nc <= found.size:
+                if hits >= 1 or nc > found.size:
+                    counts[1] += 1
+                if hits > 1 or nc > found.size:
+                    counts[0] += 1
+                elif hits == 1:
                     partner[a] = pick
                     claims[pick] += 1
             for a in range(nk):
                 b = partner[a]
+                if b >= 0 and claims[b] > 1:
+                    counts[0] += 1
                 if b >= 0 and claims[b] == 1:
                     members[ntr, k] = a
                     members[ntr, k + 1] = b
@@ -191,13 +208,14 @@ def link(px, py, off, search, tol, min_length):
     for t in range(keep):
         for k in range(w):
             out[t, k] = members[t, k]
-    return out
+    return out, counts
 
 
 
 @numba.njit(cache=True, nogil=True)
-def summarise(px, py, off, members):
-    """Per track: mean position, least-squares velocity (per frame), length and mean frame."""
+def summarise(px, py, off, members, tk):
+    """Per track: mean position, least-squares velocity (per unit of ``tk``), length and mean
+    ``tk``; ``tk`` (w,) is each frame's time in frame intervals (arange(w) at a constant rate)."""
     n, w = members.shape
     out = np.full((6, n), np.nan)
     for t in range(n):
@@ -207,7 +225,7 @@ def summarise(px, py, off, members):
             if members[t, k] >= 0:
                 i = off[k] + members[t, k]
                 s += 1.0
-                st += k
+                st += tk[k]
                 sx += px[i]
                 sy += py[i]
         if s == 0:
@@ -217,7 +235,7 @@ def summarise(px, py, off, members):
         for k in range(w):
             if members[t, k] >= 0:
                 i = off[k] + members[t, k]
-                dt = k - tm
+                dt = tk[k] - tm
                 stt += dt * dt
                 stx += dt * (px[i] - xm)
                 sty += dt * (py[i] - ym)

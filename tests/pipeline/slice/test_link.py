@@ -128,3 +128,108 @@ def test_never_fails_on_degenerate_windows():
     assert len(link_window(cases[2], s).members) == 2
     for search, tol in ((0.0, 0.0), (np.inf, np.inf)):
         link_window(cases[2], LinkSettings(search_px=search, tolerance_px=tol))
+
+
+# ------------------------------------------------------------------------ fast motion, predicted starts
+
+
+def fast_shear(n_frames=10, seed=0, spacing=10.0, lo=0.6, hi=1.5, size=(400.0, 200.0)):
+    """Beads on a jittered lattice of ``spacing`` px, sheared along x at lo..hi spacings per frame
+    (linearly in y), entering and leaving the view; returns the frames (shuffled) and each row's
+    bead identity (the truth of every link)."""
+    rng = np.random.default_rng(seed)
+    w, h = size
+    gx, gy = np.meshgrid(np.arange(-2 * hi * spacing * n_frames, w, spacing), np.arange(5, h - 5, spacing * 0.87))
+    gx = gx + (np.arange(gx.shape[0])[:, None] % 2) * spacing / 2
+    x0 = gx.ravel() + rng.uniform(-1.5, 1.5, gx.size)
+    y = gy.ravel() + rng.uniform(-1.5, 1.5, gy.size)
+    v = spacing * (lo + (hi - lo) * (y - y.min()) / (y.max() - y.min()))
+    frames, ids = [], []
+    for k in range(n_frames):
+        x = x0 + v * k + rng.normal(0, 0.1, x0.size)
+        on = np.flatnonzero((x >= 0) & (x < w))
+        on = on[rng.permutation(on.size)]
+        frames.append(np.stack([x[on], y[on] + rng.normal(0, 0.1, on.size)], 1))
+        ids.append(on)
+    return frames, ids, v
+
+
+def link_scores(frames, ids, members):
+    """(recall of the true frame-to-frame links, fraction of the links made that are wrong)."""
+    true_links = sum(len(np.intersect1d(a, b)) for a, b in zip(ids[:-1], ids[1:]))
+    made = right = 0
+    for row in members:
+        for k in range(len(row) - 1):
+            if row[k] >= 0 and row[k + 1] >= 0:
+                made += 1
+                right += ids[k][row[k]] == ids[k + 1][row[k + 1]]
+    return right / true_links, (made - right) / max(made, 1)
+
+
+def test_field_prediction_links_beads_moving_more_than_half_a_spacing():
+    # truth: the renderer's bead identities; displacements 0.6-1.5 spacings per frame
+    from pipeline.slice.link import Linker, displacement_field
+
+    frames, ids, v = fast_shear()
+    field = displacement_field(frames, tile_px=48)
+    # the field (independent of linking) matches the true shear where it was measured
+    pred = field.at(frames[0][:, 0], frames[0][:, 1])
+    true = v[ids[0]]
+    inner = (frames[0][:, 0] > 30) & (frames[0][:, 0] < 370)
+    assert np.median(np.abs(pred[inner, 0] - true[inner])) < 1.0 and np.median(np.abs(pred[inner, 1])) < 0.5
+    base = dict(window=10, min_length=5, tolerance_px=2.0, field_tile_px=48)
+    # without prediction a start must search the whole displacement (16 px): it sees many beads
+    without = Linker(LinkSettings(search_px=16.0, predict="previous", **base))
+    wt0 = without(frames)
+    r0, e0 = link_scores(frames, ids, wt0.members)
+    with_field = Linker(LinkSettings(search_px=4.0, predict="field", **base))
+    wt1 = with_field(frames)
+    r1, e1 = link_scores(frames, ids, wt1.members)
+    assert r1 > 0.8 and e1 < 0.01
+    assert r1 > r0 + 0.3 and e1 <= e0
+    assert 0 <= with_field.ambiguous_fraction < without.ambiguous_fraction
+    # auto finds that the field is needed here
+    auto = Linker(LinkSettings(search_px=4.0, predict="auto", **base))
+    r2, _ = link_scores(frames, ids, auto(frames).members)
+    assert auto.mode == "field" and r2 == r1
+
+
+def test_auto_keeps_the_paper_linker_for_slow_flow():
+    # truth: shear_points' beads move at most 5 px/frame with search_px = 6.6: auto must not switch
+    from pipeline.slice.link import Linker
+
+    frames, _ = shear_points()
+    s = LinkSettings(window=10, min_length=5, search_px=6.6, tolerance_px=2.2, predict="auto")
+    lk = Linker(s)
+    wt = lk(frames)
+    ref = link_window(frames, s)
+    assert lk.mode == "previous"
+    np.testing.assert_array_equal(wt.members, ref.members)
+    assert wt.n_decisions > 0 and lk.ambiguous_fraction == ref.ambiguous_fraction
+
+
+def test_predicted_starts_equal_the_kdtree_reference():
+    # truth: the k-d tree reference with the same predicted first steps (an independent search)
+    from pipeline.slice.link import displacement_field, link_window_kdtree
+
+    frames, _, _ = fast_shear(seed=5)
+    field = displacement_field(frames, tile_px=48)
+    allp = np.concatenate(frames)
+    step = field.at(allp[:, 0], allp[:, 1])
+    s = LinkSettings(window=10, min_length=5, search_px=4.0, tolerance_px=2.0)
+    a, b = link_window(frames, s, 0, step), link_window_kdtree(frames, s, 0, step)
+    assert len(a.members) > 0.5 * len(frames[0])
+    np.testing.assert_array_equal(a.members, b.members)
+
+
+def test_field_linker_never_fails_on_degenerate_windows():
+    # truth: nothing to link in empty, single-bead, non-finite or absurdly spread windows
+    from pipeline.slice.link import Linker
+
+    lk = Linker(LinkSettings(window=5, min_length=3, predict="field"))
+    cases = [[np.zeros((0, 2))] * 5, [np.array([[1.0, 1.0]])] * 5,
+             [np.array([[np.nan, 1.0], [np.inf, 2.0]])] * 5, [np.array([[0.0, 0.0], [1e12, 1e12]])] * 5]
+    for frames in cases:
+        wt = lk(frames)
+        assert wt.members.shape[1] == 5
+    assert len(lk([np.array([[1.0, 1.0]]) + [k, 0] for k in range(5)]).members) <= 1
