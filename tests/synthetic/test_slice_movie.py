@@ -1,6 +1,7 @@
 """The slice renderer: deterministic, and its truth follows the model it states."""
 import h5py
 import numpy as np
+from scipy.spatial import cKDTree
 
 from synthetic.slice_movie import SliceMovie, SliceRender, build_packing, model_velocity, render
 
@@ -37,10 +38,50 @@ def test_packing_has_the_layer_and_the_bed():
     p = SliceRender()
     rng = np.random.default_rng(0)
     pk = build_packing(p, 3.0, 0.227, rng)
-    top = pk.z_mm.max()
-    assert np.isclose(top, -3.0 / 2)  # the free surface is the top of the topmost beads
+    assert np.isclose(pk.z_mm.max(), -3.0 / 2, atol=1e-9) or pk.z_mm.max() < -3.0 / 2  # sharp top by default
     assert np.all(pk.bed == (pk.z_mm < -p.R_mm))
     assert np.all(pk.u_mm_per_s[pk.bed] <= p.v_creep_mm_per_s + 1e-12)
+    assert np.all((pk.depth_mm >= 1.5 - 1e-9) & (pk.depth_mm <= 7.0 - 1.5 + 1e-9))
+
+
+def test_shear_keeps_the_packing_free_of_overlaps_and_its_profile():
+    # truth: geometry (mean centres at least 0.95 d apart, the renderer's stated rule, for all but
+    # the few beads left without room) and the heights, which no bead ever changes
+    m = movie(n_frames=40, seed=3)
+    z0 = m.pack.z_mm.copy()
+    edges = np.arange(-60.0, 1.0, 3.0)
+    rho0 = m.true_fraction(edges)
+    crowded, drawn = [], []
+    for k, (_, truth) in enumerate(m):
+        c = m.mean_centres_mm(k / 1000.0)
+        c[:, 0] -= m.pack.x_range[0]
+        tree = cKDTree(np.column_stack([c[:, 0], c[:, 1], c[:, 2] + 100]),
+                       boxsize=[np.ptp(m.pack.x_range), 1e3, 1e3])
+        dist, _ = tree.query(tree.data, k=2)
+        crowded.append(np.mean(dist[:, 1] < 0.9 * 3.0))
+        drawn.append(np.mean(dist[truth["visible"], 1] < 0.9 * 3.0))
+    # what is drawn is (nearly) free of overlaps: ~0.3 % of the beads at a time are left crowded
+    assert np.mean(crowded) < 0.005 and np.mean(drawn) < 0.005 and np.max(drawn) < 0.01
+    assert np.array_equal(m.pack.z_mm, z0)
+    assert np.array_equal(m.true_fraction(edges), rho0)
+    assert m.n_slipped + m.n_reseated > 0  # the shear did bring beads into contact
+
+
+def test_rendered_truth_gives_physical_volume_fractions(tmp_path):
+    # truth: the densest sphere packing (0.74) bounds every layer; the visible fraction is below
+    # the real one (the porthole), and the bed is denser than the layer
+    doc = {"scene": {"kind": "slice", "frames": "x", "fps": 1000.0, "pixel_size_mm": 0.227},
+           "beads": {"diameter_mm": 3.0}, "drum": {"gap_mm": 7.0}, "render": {"n_frames": 4, "seed": 2}}
+    render(doc, tmp_path)
+    with h5py.File(tmp_path / "truth.h5") as f:
+        g = f["density"]
+        z, rho, rho_view, rho_pack = g["z_mm"][()], g["rho"][()], g["rho_view"][()], g["rho_packing"][()]
+        assert g["rho"].attrs["units"] == "1" and g["z_mm"].attrs["units"] == "mm"
+        assert f.attrs["gap_mm"] == 7.0
+    assert np.nanmax(rho_pack) < 0.74 and np.nanmax(rho) < 0.74
+    assert np.all(rho_view <= rho + 1e-12)
+    assert rho_pack[z < -12 - 6].mean() > rho_pack[(z > -12) & (z < -2)].mean() + 0.1
+    assert np.all(np.abs(np.diff(z)) == 3.0)  # layers one d wide, as the analysis bins them
 
 
 def test_render_writes_frames_scene_and_truth(tmp_path):

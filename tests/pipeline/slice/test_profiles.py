@@ -124,3 +124,80 @@ def test_velocity_profile_statistics_and_interval():
     assert np.allclose(p["ci99"], stats.t.ppf(0.995, n - 1) * se)
     assert np.all(np.abs(p["vx"] - 100) < p["ci99"] * 1.5)
     assert np.allclose(p["vx2"], [np.mean(vx[(z >= a) & (z < b)] ** 2) for a, b in [(-6, -3), (-3, 0)]])
+
+
+# ---- against a rendered packing: the true volume fractions of synthetic.slice_movie ------------
+
+import pytest  # noqa: E402
+
+from closures.porthole import curve_for, k_of_rho_view  # noqa: E402
+from pipeline.config.scene import scene_from_doc  # noqa: E402
+from pipeline.slice.slice_stage import analyse_slice, slice_settings  # noqa: E402
+from synthetic.slice_movie import SliceMovie, SliceRender, in_frame, view_layers  # noqa: E402
+
+D_MM, GAP_MM, PX_MM = 3.0, 7.0, 0.227
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    """A 150-frame movie without hops (every bead out of view is hidden by the porthole rule), its
+    truth counted in the analysis' layers (tops at z = 0, -d, ...), and the analysis with the
+    "auto" porthole factor."""
+    p = SliceRender(n_frames=150, seed=6, hop_per_s=0.0)
+    movie = SliceMovie(p, fps=1000.0, pixel_size_mm=PX_MM, diameter_mm=D_MM, gap_mm=GAP_MM)
+    edges, area = view_layers(p, PX_MM, D_MM, movie.lid)
+    n_all, n_view, frames = np.zeros(len(area)), np.zeros(len(area)), []
+    for image, truth in movie:
+        frames.append(image)
+        inside = in_frame(truth["x_px"], truth["y_px"], image.shape, 0.0)
+        n_all += np.histogram(truth["z_mm"][inside], edges)[0]
+        n_view += np.histogram(truth["z_mm"][inside & truth["visible"]], edges)[0]
+    norm = p.n_frames * np.maximum(area, 1e-9) * GAP_MM / (math.pi * D_MM ** 3 / 6)
+    doc = {"scene": {"kind": "slice", "fps": 1000.0, "pixel_size_mm": PX_MM},
+           "beads": {"diameter_mm": D_MM, "porthole_factor": "auto"}, "drum": {"gap_mm": GAP_MM}}
+    result = analyse_slice(iter(frames), frames[0].shape, slice_settings(scene_from_doc(doc)))
+    truth = {"z_mm": 0.5 * (edges[1:] + edges[:-1]), "rho": n_all / norm, "rho_view": n_view / norm,
+             "full": area > 0.3 * area.max()}
+    return p, truth, result
+
+
+def region(z, p, part):
+    """The flowing layer a d clear of both ends, or the bed from 2 d below the interface."""
+    return (z > -p.R_mm + D_MM) & (z < -D_MM) if part == "layer" else (z < -p.R_mm - 2 * D_MM)
+
+
+@pytest.mark.parametrize("part", ["layer", "bed"])
+def test_measured_visible_fraction_matches_the_rendered_truth(rendered, part):
+    # truth: the renderer's visible centres per layer (the porthole rule), in the same layers; the
+    # analysis' own z = 0 sits within ~0.2 mm of the truth's, so layers are matched by their centres
+    p, truth, result = rendered
+    prof = result.profile
+    sel_t = truth["full"] & region(truth["z_mm"], p, part)
+    sel_m = np.isin(np.round(prof.z_mm, 6), np.round(truth["z_mm"][sel_t], 6))
+    assert sel_m.sum() == sel_t.sum() >= 2
+    measured, true = prof.rho_view[sel_m].mean(), truth["rho_view"][sel_t].mean()
+    # 8 %: beads hidden by a merge of highlights or found twice, and the beads' persistence over
+    # 150 frames (few independent configurations per layer)
+    assert abs(measured / true - 1) < 0.08, (measured, true)
+
+
+def test_porthole_factor_of_the_settled_bed_is_the_simulated_one(rendered):
+    # truth: the bed is the settled packing of appendix A randomly thinned, exactly how
+    # closures.porthole builds k(rho): its true k = rho / rho_view must be the curve's at its rho_view
+    p, truth, _ = rendered
+    sel = truth["full"] & region(truth["z_mm"], p, "bed")
+    k_true = truth["rho"][sel].sum() / truth["rho_view"][sel].sum()
+    k_curve = float(k_of_rho_view(np.array([truth["rho_view"][sel].mean()]), curve_for(D_MM, GAP_MM))[0])
+    assert 1.3 < k_true < 1.7
+    assert abs(k_true / k_curve - 1) < 0.06, (k_true, k_curve)
+
+
+def test_corrected_fraction_of_the_bed_matches_the_rendered_truth(rendered):
+    # truth: the renderer's true (3-D, all centres) volume fraction of the bed layers
+    p, truth, result = rendered
+    prof = result.profile
+    sel_t = truth["full"] & region(truth["z_mm"], p, "bed")
+    sel_m = np.isin(np.round(prof.z_mm, 6), np.round(truth["z_mm"][sel_t], 6))
+    measured, true = prof.rho[sel_m].mean(), truth["rho"][sel_t].mean()
+    assert 0.42 < true < 0.5
+    assert abs(measured / true - 1) < 0.1, (measured, true)
