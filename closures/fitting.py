@@ -444,8 +444,9 @@ def fit_F1F2(theta_rad, R_mm, gamma_mm_per_s, use, *, gamma_dot_per_s: float, mu
         by x.
     use : (N,) bool, the points to bin (e.g. the range of constant slope).
     gamma_dot_per_s, mu : the shear rate (1/s) and the friction coefficient of the same convention.
-    bin_deg : bin width (deg); bins start on multiples of it.
-    min_points : bins with fewer points, or no spread of R, are skipped.
+    bin_deg : the bins' target width (deg); the bins are chosen from the data
+        (:func:`slope_bins`), so that any ``min_points`` points or more get at least one fit.
+    min_points : the fewest points of a bin; a bin without spread of R is skipped.
 
     Intervals: moving-block bootstrap of the bin's points (in x order).
     """
@@ -456,13 +457,10 @@ def fit_F1F2(theta_rad, R_mm, gamma_mm_per_s, use, *, gamma_dot_per_s: float, mu
     shape = (G_MM_PER_S2 / gamma_dot_per_s) * (np.sin(th) - mu * np.cos(th))
     rows: list[tuple[float, float, float, float, float, int]] = []
     if use.any():
-        edges = np.arange(np.floor(th_deg[use].min() / bin_deg) * bin_deg, th_deg[use].max() + bin_deg, bin_deg)
-        which = np.digitize(th_deg, edges)
         rng = np.random.default_rng(seed)
-        for k in np.unique(which[use]):
-            sel = np.flatnonzero(use & (which == k))
+        for sel in slope_bins(th_deg, use, bin_deg=bin_deg, min_points=min_points):
             R2 = R[sel] ** 2
-            if sel.size < min_points or np.ptp(R2) <= 0:
+            if np.ptp(R2) <= 0:
                 continue
             th_c = th[sel].mean()
             shape_c = (G_MM_PER_S2 / gamma_dot_per_s) * (np.sin(th_c) - mu * np.cos(th_c))
@@ -474,6 +472,33 @@ def fit_F1F2(theta_rad, R_mm, gamma_mm_per_s, use, *, gamma_dot_per_s: float, mu
             rows.append((float(np.degrees(th_c)), coef[0], hw[0], coef[1], hw[1], sel.size))
     cols = list(zip(*rows)) if rows else [[]] * 6
     return F1F2Fit(*(np.asarray(c, dtype=float) for c in cols[:5]), n_points=np.asarray(cols[5], dtype=int))
+
+
+def slope_bins(theta_deg, use, *, bin_deg: float = 1.0, min_points: int = MIN_FIT_POINTS) -> list[np.ndarray]:
+    """The slope bins of the F1/F2 fit, chosen from the data: index arrays (ascending, x order).
+
+    The points ``use`` are sorted by slope and cut into consecutive groups of equal count
+    (+- 1): as many as the slope range spans ``bin_deg`` widths (at least one), but no more than
+    keep ``min_points`` points in each.  Fixed-width bins on multiples of ``bin_deg`` would
+    split a short range (the constant-slope range at 6 rpm spans ~3 deg with ~20 points) into
+    bins too small to fit, and leave that speed without F1/F2.  No bin when fewer than
+    ``min_points`` points are given.
+
+    Parameters
+    ----------
+    theta_deg : (N,) slopes (deg).
+    use : (N,) bool, the points to bin.
+    bin_deg : target width of a bin (deg), > 0.
+    min_points : fewest points of a bin.
+    """
+    th = np.asarray(theta_deg, dtype=float)
+    idx = np.flatnonzero(np.asarray(use, dtype=bool) & np.isfinite(th))
+    if idx.size < min_points:
+        return []
+    by_slope = idx[np.argsort(th[idx], kind="stable")]
+    n_width = int(np.ceil(np.ptp(th[idx]) / bin_deg)) if np.ptp(th[idx]) > 0 else 1
+    n_bins = max(1, min(n_width, idx.size // min_points))
+    return [np.sort(part) for part in np.array_split(by_slope, n_bins)]
 
 
 def _batched_lstsq(A: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -647,18 +672,20 @@ class DrumClosures:
     scenarios : ScenarioFit
         Scenarios (a) and (b): p_a_per_s, p_b_per_s (1/s, with ``_ci95``), rms_a_mm, rms_b_mm (mm),
         the verdict ``best`` and the predicted profiles R_a_mm, R_b_mm, shape (N,) (mm).
-    mu_eta : MuEtaFit
+    mu_eta : MuEtaFit or None
         mu (1) and eta_per_m (1/m) of eq. 17 in the paper's convention and with the fitted p
-        (``mu_fitted_p``, ``eta_fitted_p_per_m``), each with ``_ci95``.
+        (``mu_fitted_p``, ``eta_fitted_p_per_m``), each with ``_ci95``; None without gamma_dot.
     slope_range : SlopeRange
         The range L_Omega of constant slope (x_start_mm, x_end_mm in mm, theta_deg in deg, mask
         of shape (N,)).
-    F1F2 : F1F2Fit
-        F1 (mm/s) and F2 (1/(mm s)) per slope bin, shape (bins,), in the paper's convention.
-    F1F2_fitted_p : F1F2Fit
+    F1F2 : F1F2Fit or None
+        F1 (mm/s) and F2 (1/(mm s)) per slope bin, shape (bins,), in the paper's convention; None
+        without gamma_dot.
+    F1F2_fitted_p : F1F2Fit or None
         The same with the fitted p.
-    gamma_dot_per_s : float
-        The shear rate the fits used (1/s).
+    gamma_dot_per_s : float or None
+        The shear rate the force fits used (1/s); None when none was given: then mu, eta, F/rho
+        and F1/F2 are not fitted (``needs_gamma_dot`` says so) and everything else is.
     omega_rpm : float
         Rotation speed (rpm, signed).
     q_agreement : float
@@ -669,9 +696,9 @@ class DrumClosures:
         Flow rate from the exact integral of eq. 6 (mm^2/s).
     q_integrated_mm2_per_s : np.ndarray, shape (N,)
         Flow rate from eq. 6 integrated numerically from P (mm^2/s); NaN when P is not in view.
-    F_per_rho_mm2_per_s2 : np.ndarray, shape (N,)
-        The force of eq. 14 per unit density with p = gamma_dot / 2 (mm^2/s^2).
-    F_per_rho_fitted_p_mm2_per_s2 : np.ndarray, shape (N,)
+    F_per_rho_mm2_per_s2 : np.ndarray, shape (N,), or None
+        The force of eq. 14 per unit density with p = gamma_dot / 2 (mm^2/s^2); None without gamma_dot.
+    F_per_rho_fitted_p_mm2_per_s2 : np.ndarray, shape (N,), or None
         The same with the fitted p of scenario (a) (mm^2/s^2).
     scenarios_zero_lag : ScenarioFit or None
         The scenario fit of the profile extrapolated to zero lag (None if not made).
@@ -691,21 +718,37 @@ class DrumClosures:
     """
 
     scenarios: ScenarioFit
-    mu_eta: MuEtaFit
+    mu_eta: MuEtaFit | None
     slope_range: SlopeRange
-    F1F2: F1F2Fit
-    F1F2_fitted_p: F1F2Fit
-    gamma_dot_per_s: float
+    F1F2: F1F2Fit | None
+    F1F2_fitted_p: F1F2Fit | None
+    gamma_dot_per_s: float | None
     omega_rpm: float
     q_agreement: float
     x_mm: np.ndarray = field(repr=False)
     q_mm2_per_s: np.ndarray = field(repr=False)
     q_integrated_mm2_per_s: np.ndarray = field(repr=False)
-    F_per_rho_mm2_per_s2: np.ndarray = field(repr=False)
-    F_per_rho_fitted_p_mm2_per_s2: np.ndarray = field(repr=False)
+    F_per_rho_mm2_per_s2: np.ndarray | None = field(repr=False)
+    F_per_rho_fitted_p_mm2_per_s2: np.ndarray | None = field(repr=False)
     scenarios_zero_lag: ScenarioFit | None = field(default=None, repr=False)
     best_single_lag: str = ""
     scenarios_zero_lag_no_reach: ScenarioFit | None = field(default=None, repr=False)
+    mu_eta_zero_lag: MuEtaFit | None = field(default=None, repr=False)
+
+    def systematics(self) -> dict[str, float]:
+        """``NAME -> NAME_sys`` of p_a_per_s, p_b_per_s and (with a shear rate) mu, eta_per_m,
+        mu_fitted_p, eta_fitted_p_per_m: how far each moves when it is fitted on the profile
+        extrapolated to zero lag instead of the measured one (:func:`lag_systematics`).  Empty
+        without a zero-lag profile."""
+        return lag_systematics(self.scenarios, self.scenarios_zero_lag, self.mu_eta, self.mu_eta_zero_lag)
+
+    @property
+    def needs_gamma_dot(self) -> str:
+        """One line naming what was not fitted for want of a shear rate ("" when it was given)."""
+        if self.gamma_dot_per_s is not None:
+            return ""
+        return ("mu, eta, F/rho and F1/F2 (eqs. 14-17) need the shear rate: give closure.slice (a slice "
+                "result) or closure.gamma_dot_per_s")
 
 
 def check_zero_lag(scen: ScenarioFit, scen0: ScenarioFit, scen0_no_reach: ScenarioFit | None = None) -> ScenarioFit:
@@ -757,7 +800,31 @@ def check_zero_lag(scen: ScenarioFit, scen0: ScenarioFit, scen0_no_reach: Scenar
                 + "): the verdict depends on the lag's bias of H"))
 
 
-def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_per_s: float, *,
+MU_ETA_FIELDS = ("mu", "eta_per_m", "mu_fitted_p", "eta_fitted_p_per_m")
+
+
+def lag_systematics(scen: ScenarioFit, scen0: ScenarioFit | None, mu_eta: MuEtaFit | None,
+                    mu_eta0: MuEtaFit | None) -> dict[str, float]:
+    """The closure scalars' systematic estimates, ``NAME -> NAME_sys`` (units of NAME).
+
+    The interface a drum movie gives is that of a finite lag: beads just above the true interface
+    barely move within the lag, so H reads high and R low by an amount that grows with the lag,
+    the same along the whole layer, which no resampling of the points reveals.  The profile
+    extrapolated to zero lag removes the first-order part of that bias and the measured profile
+    keeps all of it; the truth lies between or near them, so NAME_sys = |NAME(zero lag) - NAME|.
+    Scalars without a zero-lag fit get none.
+    """
+    out: dict[str, float] = {}
+    if scen0 is not None:
+        out["p_a_per_s"] = abs(scen0.p_a_per_s - scen.p_a_per_s)
+        out["p_b_per_s"] = abs(scen0.p_b_per_s - scen.p_b_per_s)
+    if mu_eta is not None and mu_eta0 is not None:
+        for name in MU_ETA_FIELDS:
+            out[name] = abs(getattr(mu_eta0, name) - getattr(mu_eta, name))
+    return {k: float(v) for k, v in out.items() if np.isfinite(v)}
+
+
+def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_per_s: float | None, *,
              slope_tol_deg: float = 1.5, bin_deg: float = 1.0, min_contrast: float = 0.02,
              R_sys_mm=0.0, n_boot: int = 1000, seed: int = 0,
              curv_zero_lag: Curvilinear | None = None, R_sys_zero_lag_mm: float = 0.0,
@@ -775,9 +842,10 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
     omega_rpm : rotation speed (rpm, signed: > 0 the right side rises); must match
         ``curv.omega_sign``.
     radius_mm : drum radius L (mm).
-    gamma_dot_per_s : shear rate from a slice result or the config (1/s).
+    gamma_dot_per_s : shear rate from a slice result or the config (1/s); None: q, the scenarios
+        and L_Omega only (mu, eta, F/rho and F1/F2 need it).
     slope_tol_deg : L_Omega is the longest run whose slope stays within +- this (deg).
-    bin_deg : slope bin width of the F1/F2 fit (deg).
+    bin_deg : target width of the F1/F2 fit's slope bins (deg; :func:`slope_bins`).
     min_contrast, R_sys_mm : see :func:`fit_scenarios` (R_sys_mm: scalar or one per profile point).
     n_boot, seed : bootstrap replicates and seed (every interval is reproducible).
     curv_zero_lag : the same profile with H extrapolated to zero lag
@@ -816,7 +884,7 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
     _check_omega(omega)
     if (1 if omega > 0 else -1) != curv.omega_sign:
         raise ClosureError(f"omega_rpm = {omega_rpm} has the other sign than the profile's Omega")
-    if not gamma_dot_per_s > 0:
+    if gamma_dot_per_s is not None and not gamma_dot_per_s > 0:
         raise ClosureError(f"gamma_dot must be > 0, got {gamma_dot_per_s}")
     X, H, th, R, x = curv.X_mm, curv.H_mm, curv.theta_rad, curv.R_mm, curv.x_mm
     q = flow_rate_exact(X, H, omega, radius_mm)
@@ -846,14 +914,33 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
         best_single = scen.best
         scen = check_zero_lag(scen, scen0, scen0_nr) if scen0 is not None else dataclasses.replace(
             scen, best="undecided", reason="the profile extrapolated to zero lag could not be fitted")
-    log.info("scenario a: p = %.3g +- %.2g /s, rms %.3g mm; b: p = %.3g +- %.2g /s, rms %.3g mm; best: %s (%s)",
-             scen.p_a_per_s, scen.p_a_per_s_ci95, scen.rms_a_mm, scen.p_b_per_s, scen.p_b_per_s_ci95,
-             scen.rms_b_mm, scen.best, scen.reason)
+    p_sys = lag_systematics(scen, scen0, None, None)
+    log.info("scenario a: p = %.3g +- %.2g (stat) +- %.2g (sys) /s, rms %.3g mm; b: p = %.3g +- %.2g (stat) "
+             "+- %.2g (sys) /s, rms %.3g mm; best: %s (%s)",
+             scen.p_a_per_s, scen.p_a_per_s_ci95, p_sys.get("p_a_per_s", float("nan")), scen.rms_a_mm,
+             scen.p_b_per_s, scen.p_b_per_s_ci95, p_sys.get("p_b_per_s", float("nan")), scen.rms_b_mm,
+             scen.best, scen.reason)
     use = curv.valid & np.isfinite(R) & (R > 0)
+    lomega = constant_slope_range(x, th, use, tol_deg=slope_tol_deg)
+    if gamma_dot_per_s is None:
+        log.info("no shear rate given: mu, eta, F/rho and F1/F2 not fitted")
+        return DrumClosures(scenarios=scen, mu_eta=None, slope_range=lomega, F1F2=None, F1F2_fitted_p=None,
+                            gamma_dot_per_s=None, scenarios_zero_lag=scen0, best_single_lag=best_single,
+                            scenarios_zero_lag_no_reach=scen0_nr, omega_rpm=float(omega_rpm), x_mm=x,
+                            q_mm2_per_s=q, q_integrated_mm2_per_s=q_int, q_agreement=agreement,
+                            F_per_rho_mm2_per_s2=None, F_per_rho_fitted_p_mm2_per_s2=None)
     mu_eta = fit_mu_eta(R, X, H, th, q, omega, gamma_dot_per_s, use=scen.used, n_boot=n_boot, seed=seed)
+    mu_eta0 = None
+    if scen0 is not None:  # the same fit on the zero-lag profile, for the lag's systematic (its interval unused)
+        c0 = curv_zero_lag
+        try:
+            mu_eta0 = fit_mu_eta(c0.R_mm, c0.X_mm, c0.H_mm, c0.theta_rad,
+                                 flow_rate_exact(c0.X_mm, c0.H_mm, omega, radius_mm), omega, gamma_dot_per_s,
+                                 use=scen0.used, n_boot=2, seed=seed)
+        except ClosureError as exc:
+            log.info("mu/eta not fitted on the zero-lag profile (%s): no lag systematic for them", exc)
     F_paper = force_per_rho(R, X, H, th, omega, gamma_dot_per_s)
     F_fit = force_per_rho(R, X, H, th, omega, gamma_dot_per_s, p_per_s=scen.p_a_per_s)
-    lomega = constant_slope_range(x, th, use, tol_deg=slope_tol_deg)
     with np.errstate(invalid="ignore", divide="ignore"):
         gam_paper, gam_fit = F_paper / (gamma_dot_per_s * R), F_fit / (gamma_dot_per_s * R)
     f12 = fit_F1F2(th, R, gam_paper, lomega.mask, gamma_dot_per_s=gamma_dot_per_s, mu=mu_eta.mu,
@@ -861,12 +948,12 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
     f12_fit = fit_F1F2(th, R, gam_fit, lomega.mask, gamma_dot_per_s=gamma_dot_per_s,
                        mu=mu_eta.mu_fitted_p, bin_deg=bin_deg, n_boot=n_boot, seed=seed)
     if not f12.theta_deg.size and not f12_fit.theta_deg.size:
-        log.warning("F1/F2 (eq. 15) not fitted at %g rpm: no %g-deg slope bin of the constant-slope "
-                    "range holds %d points or more", omega_rpm, bin_deg, MIN_FIT_POINTS)
+        log.warning("F1/F2 (eq. 15) not fitted at %g rpm: the constant-slope range holds %d valid points "
+                    "(need %d with a spread of R)", omega_rpm, int(np.sum(lomega.mask & use)), MIN_FIT_POINTS)
     return DrumClosures(scenarios=scen, mu_eta=mu_eta, slope_range=lomega, F1F2=f12,
                         F1F2_fitted_p=f12_fit, gamma_dot_per_s=float(gamma_dot_per_s),
                         scenarios_zero_lag=scen0, best_single_lag=best_single,
-                        scenarios_zero_lag_no_reach=scen0_nr,
+                        scenarios_zero_lag_no_reach=scen0_nr, mu_eta_zero_lag=mu_eta0,
                         omega_rpm=float(omega_rpm), x_mm=x, q_mm2_per_s=q,
                         q_integrated_mm2_per_s=q_int, q_agreement=agreement,
                         F_per_rho_mm2_per_s2=F_paper, F_per_rho_fitted_p_mm2_per_s2=F_fit)

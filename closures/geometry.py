@@ -19,10 +19,14 @@ same treatment so that the orthogonality condition has a single, well-bracketed 
 reproduce lines and parabolas exactly and follow noise-free data to the spline's approximation
 error (R within ~1e-5 relative on exact drum profiles sampled every 0.3 mm).  The fit's own noise
 estimate gives each slope a standard error; the few end points whose slope it cannot pin down
-are flagged not valid.
+are flagged not valid.  Where the samples have a gap (the unseen centre between two half views),
+each run of samples gets its own fit and a cubic bridge joins them with their values and slopes
+over the gap and one knot interval either side (:class:`PiecewiseFit`): x runs on across the gap
+and theta stays continuous, and no R is stated on the bridge.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +36,8 @@ from closures.exceptions import ClosureError
 
 MIN_POINTS = 8  # fewest seen interface points worth a smoothing fit
 MAX_INTERVALS = 200  # knot intervals of the smoothing fits (k^3 linear algebra)
+LAM_MIN = 1e-12  # the smallest penalty weight of the smoothing fits, relative to its natural scale
+GAP_SPACINGS = 6.0  # a gap in the samples wider than this many median spacings splits the fits
 
 
 @dataclass(frozen=True)
@@ -52,7 +58,8 @@ class Curvilinear:
     R_mm : (N,) thickness along the normal (mm); NaN where not measured.
     valid : (N,) bool, True where R was measured and the slope is reliable (see
         ``max_theta_std_deg``).
-    theta_std_deg : (N,) standard error of the slope from the smoothing fit (deg).
+    theta_std_deg : (N,) standard error of the slope from the smoothing fit (deg; inf on the bridge
+        across a gap, where the slope is not measured).
     XS_mm, ZS_mm : (N,) the free-surface point P_S that R ends on (gravity frame, mm; NaN if none).
     x0_X_mm, x0_H_mm : where x = 0 is (gravity frame, mm).
     x0_kind : "P" if the top point P (the interface meets the wall, H = S) is in view,
@@ -161,9 +168,11 @@ def curvilinear(X_mm, H_mm, S_mm, *, radius_mm: float, omega_sign: float = 1.0,
     if seen_S.sum() < MIN_POINTS:
         raise ClosureError(f"no layer found: only {seen_S.sum()} free-surface points seen (need {MIN_POINTS})")
 
-    H_fit = smooth_profile(Xf[seen_H], H[seen_H], smoothing)
-    S_fit = smooth_profile(Xf[seen_S], S[seen_S], smoothing)
+    # one fit per run of samples between gaps, bridged across them (:func:`smooth_pieces`)
+    H_fit = smooth_pieces(Xf[seen_H], H[seen_H], smoothing)
+    S_fit = smooth_pieces(Xf[seen_S], S[seen_S], smoothing)
     X_pts = Xf[seen_H]
+    X_pts = X_pts[np.any((X_pts[:, None] >= H_fit.bounds[:, 0]) & (X_pts[:, None] <= H_fit.bounds[:, 1]), axis=1)]
     slope = H_fit(X_pts, 1)
     if np.median(slope) <= 0:
         way = "left" if sign > 0 else "right"
@@ -181,9 +190,11 @@ def curvilinear(X_mm, H_mm, S_mm, *, radius_mm: float, omega_sign: float = 1.0,
 
     XS, ZS = foot_points(X_pts, H_pts, theta, S_fit, (Xf[seen_S][0], Xf[seen_S][-1]))
     R = (XS - X_pts) * -np.sin(theta) + (ZS - H_pts) * np.cos(theta)
+    R[S_fit.near_gap(np.nan_to_num(XS))] = np.nan  # the normal meets S on a bridge: not measured
     if x0_kind == "P":
         XS[-1], ZS[-1], R[-1] = X_pts[-1], H_pts[-1], 0.0  # H = S at P by definition
     valid = mask_folds(XS, np.isfinite(R) & (R >= 0)) & (theta_std <= max_theta_std_deg)
+    valid &= ~H_fit.near_gap(X_pts)  # x and theta go on across a gap; R there is not measured
     R = np.where(valid, R, np.nan)
 
     down = np.argsort(x, kind="stable")
@@ -279,7 +290,7 @@ class ProfileFit:
     """A smoothing fit y(X): call it like a spline, ``fit(X, nu)``; ``fit.std(X, nu)`` is the
     standard error of its nu-th derivative from the noise estimate ``sigma`` (mm).
 
-    With coefficient covariance sigma^2 W W' (W = L^-T U diag(f), see :func:`smooth_profile`),
+    With coefficient covariance sigma^2 W W' (W = L^-T U diag(f sqrt(1 - d ev)), see :func:`smooth_profile`),
     the variance at X of the nu-th derivative is sigma^2 |b_nu(X) W|^2.
     """
 
@@ -329,38 +340,164 @@ def smooth_profile(X: np.ndarray, y: np.ndarray, smoothing: str | float) -> Prof
     D = np.diff(np.eye(k), 3, axis=0)
     BtB, P, Bty = B.T @ B, D.T @ D, B.T @ y
     scale = np.trace(BtB) / np.trace(P)
-    # Demmler-Reinsch: BtB = L L', L^-1 P L^-T = U diag(ev) U'; then for any lam the fit is
-    # a = L^-T U diag(f) U' L^-1 B'y with f = 1 / (1 + lam ev), and tr H = sum(f).  A tiny
-    # ridge keeps L defined where a knot interval holds no sample (a gap in the profile).
-    L = np.linalg.cholesky(BtB + 1e-12 * np.trace(BtB) / k * np.eye(k))
+    # Demmler-Reinsch: M = BtB + d P = L L', L^-1 P L^-T = U diag(ev) U'; then for any lam >= d
+    # the fit is a = L^-T U diag(f) U' L^-1 B'y with f = 1 / (1 + (lam - d) ev).  The small d P
+    # keeps L defined where knot intervals hold no sample (a gap in the profile, e.g. the unseen
+    # centre between two half views) and leaves the coefficients there to the penalty, as the fit
+    # itself does: a ridge (d I) would pull them towards H = 0 instead.  tr H = sum f (1 - d ev)
+    # and RSS carries the matching -d a'Pa, both exact.
+    d = LAM_MIN * scale
+    L = np.linalg.cholesky(BtB + d * P)
     Li = np.linalg.solve(L, np.eye(k))
     ev, U = np.linalg.eigh(Li @ P @ Li.T)
-    ev = np.clip(ev, 0.0, None)
+    ev = np.clip(ev, 0.0, 1.0 / d)  # a'Pa <= a'(BtB + d P)a / d
     z = U.T @ (Li @ Bty)
     yy = float(y @ y)
 
     def rss(lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """RSS and tr H for each lam, (m,) -> (m,), (m,)."""
-        f = 1.0 / (1.0 + np.multiply.outer(lam, ev))
-        r = yy - 2.0 * (f @ (z * z)) + (f * f) @ (z * z)
-        return np.maximum(r, 0.0), f.sum(axis=-1)
+        """RSS and tr H for each lam >= d, (m,) -> (m,), (m,)."""
+        f = 1.0 / (1.0 + np.multiply.outer(np.maximum(lam - d, 0.0), ev))
+        r = yy - 2.0 * (f @ (z * z)) + (f * f) @ (z * z) - d * ((f * f) @ (ev * z * z))
+        return np.maximum(r, 0.0), (f * (1.0 - d * ev)).sum(axis=-1)
 
     def gcv(u: np.ndarray) -> np.ndarray:
         r, tr = rss(10.0 ** u * scale)
         return n * r / np.maximum(n - tr, 1e-9) ** 2
 
     if isinstance(smoothing, str):
-        grid = np.linspace(-12.0, 6.0, 181)
+        grid = np.linspace(math.log10(LAM_MIN), 6.0, 181)
         j = int(np.argmin(gcv(grid)))
         fine = np.linspace(grid[max(j - 1, 0)], grid[min(j + 1, grid.size - 1)], 401)
         lam = 10.0 ** fine[int(np.argmin(gcv(fine)))] * scale
     else:
-        lam = float(smoothing) * scale
-    f = 1.0 / (1.0 + lam * ev)
+        lam = max(float(smoothing), LAM_MIN) * scale
+    f = 1.0 / (1.0 + (lam - d) * ev)
     W = np.linalg.solve(L.T, U * f)
     r, tr = (float(a[0]) for a in rss(np.array([lam])))
     sigma = float(np.sqrt(r / max(n - tr, 1.0)))
-    return ProfileFit(spline=UniformCubicSpline(float(X[0]), float(h), n_int, W @ z), sigma=sigma, W=W)
+    # the coefficients' covariance sigma^2 (BtB + lam P)^-1 BtB (BtB + lam P)^-1 = sigma^2 Wc Wc'
+    Wc = W * np.sqrt(np.clip(1.0 - d * ev, 0.0, 1.0))
+    return ProfileFit(spline=UniformCubicSpline(float(X[0]), float(h), n_int, W @ z), sigma=sigma, W=Wc)
+
+
+def gap_edges(X: np.ndarray, spacings: float = GAP_SPACINGS) -> np.ndarray:
+    """Indices i where (X[i], X[i+1]) is a gap: wider than ``spacings`` median spacings.
+
+    ``X`` ascending, (n,).  A gap is where no knot interval of one smoothing fit would hold a
+    sample (the fit's knots are about three samples apart): the unseen centre between two half
+    views, or a band of columns not seen.
+    """
+    dX = np.diff(X)
+    if dX.size == 0:
+        return np.zeros(0, dtype=int)
+    return np.flatnonzero(dX > spacings * np.median(dX))
+
+
+@dataclass(frozen=True)
+class PiecewiseFit:
+    """Smoothing fits of the runs of samples between gaps, bridged across each gap.
+
+    Inside a run (and beyond the outer ends) the run's :class:`ProfileFit`.  Across a gap, and
+    over one knot interval of each run next to it (where a run's fit rests on its end polynomial
+    and a handful of samples, and its slope follows their noise), the cubic Hermite curve that
+    joins the runs' fits with their values and slopes: continuous with its slope, and no fit is
+    asked to reach across samples it does not have.  Nothing is measured on a bridge:
+    ``near_gap`` marks it, and ``std`` there is inf.
+
+    Attributes
+    ----------
+    pieces : the runs' fits, in increasing X.
+    bounds : (m, 2) first and last sample X of each run (mm).
+    joins : (m - 1, 2) where each bridge starts and ends (mm).
+    sigma : the runs' pooled noise estimate (mm).
+    """
+
+    pieces: tuple
+    bounds: np.ndarray
+    joins: np.ndarray
+    sigma: float
+
+    def in_gap(self, X) -> np.ndarray:
+        """True where X lies strictly between two runs' samples."""
+        X = np.asarray(X, dtype=float)
+        return np.any((X[..., None] > self.bounds[:-1, 1]) & (X[..., None] < self.bounds[1:, 0]), axis=-1)
+
+    def near_gap(self, X) -> np.ndarray:
+        """True on a bridge: in a gap or within a run's last knot interval next to it."""
+        X = np.asarray(X, dtype=float)
+        return np.any((X[..., None] > self.joins[:, 0]) & (X[..., None] < self.joins[:, 1]), axis=-1)
+
+    def _which(self, X: np.ndarray) -> np.ndarray:
+        """Per X: the run it belongs to (2 k) or the bridge after run k (2 k + 1)."""
+        if not len(self.joins):
+            return np.zeros(np.shape(X), dtype=int)
+        k = np.searchsorted(self.joins[:, 1], X, side="left")  # bridges that end before X
+        bridge = (k < len(self.joins)) & (X > self.joins[np.minimum(k, len(self.joins) - 1), 0])
+        return 2 * k + bridge
+
+    def __call__(self, X, nu: int = 0):
+        if len(self.pieces) == 1:  # no gap: the one fit (called ~100 times per profile)
+            return self.pieces[0](X, nu)
+        X = np.asarray(X, dtype=float)
+        flat = X.ravel()
+        out = np.empty(flat.shape)
+        w = self._which(flat)
+        for code in np.unique(w):
+            sel = w == code
+            k = code // 2
+            if code % 2 == 0:
+                out[sel] = self.pieces[k](flat[sel], nu)
+                continue
+            (a, b), fa, fb = self.joins[k], self.pieces[k], self.pieces[k + 1]
+            ends = [float(f(np.array([u]), m)[0]) for f, u in ((fa, a), (fb, b)) for m in (0, 1)]
+            out[sel] = hermite(flat[sel], a, b, *ends, nu)
+        return out.reshape(X.shape)
+
+    def std(self, X, nu: int = 0) -> np.ndarray:
+        if len(self.pieces) == 1:
+            return self.pieces[0].std(X, nu)
+        X = np.atleast_1d(np.asarray(X, dtype=float))
+        out = np.full(X.shape, np.inf)
+        w = self._which(X)
+        for code in np.unique(w[w % 2 == 0]):
+            sel = w == code
+            out[sel] = self.pieces[code // 2].std(X[sel], nu)
+        return out
+
+
+def hermite(X: np.ndarray, a: float, b: float, ya: float, sa: float, yb: float, sb: float, nu: int = 0) -> np.ndarray:
+    """The cubic through (a, ya) with slope sa and (b, yb) with slope sb, or its nu-th derivative, at X."""
+    L = b - a
+    t = (X - a) / L
+    if nu == 0:
+        return ((2 * t ** 3 - 3 * t ** 2 + 1) * ya + (t ** 3 - 2 * t ** 2 + t) * L * sa
+                + (-2 * t ** 3 + 3 * t ** 2) * yb + (t ** 3 - t ** 2) * L * sb)
+    if nu == 1:
+        return ((6 * t ** 2 - 6 * t) * ya + (3 * t ** 2 - 4 * t + 1) * L * sa
+                + (-6 * t ** 2 + 6 * t) * yb + (3 * t ** 2 - 2 * t) * L * sb) / L
+    if nu == 2:
+        return ((12 * t - 6) * ya + (6 * t - 4) * L * sa + (-12 * t + 6) * yb + (6 * t - 2) * L * sb) / L ** 2
+    raise ValueError(f"hermite: derivative {nu} not supported")
+
+
+def smooth_pieces(X: np.ndarray, y: np.ndarray, smoothing: str | float) -> PiecewiseFit:
+    """:func:`smooth_profile` on each run of samples between gaps (:func:`gap_edges`), bridged.
+
+    ``X`` ascending (n,), ``y`` (n,).  A run with fewer than ``MIN_POINTS`` samples cannot carry
+    a fit of its own and is left out (``PiecewiseFit.bounds`` says which samples are covered).
+    """
+    cuts = gap_edges(X) + 1
+    runs = [r for r in np.split(np.arange(X.size), cuts) if r.size >= MIN_POINTS]
+    if not runs:
+        runs = [np.arange(X.size)]
+    pieces = tuple(smooth_profile(X[r], y[r], smoothing) for r in runs)
+    n = np.array([r.size for r in runs], dtype=float)
+    sigma = float(np.sqrt(np.sum(n * np.array([p.sigma for p in pieces]) ** 2) / n.sum()))
+    bounds = np.array([[X[r[0]], X[r[-1]]] for r in runs])
+    # a bridge takes one knot interval of each run, at most a quarter of the run
+    inset = np.array([min(p.spline.h, 0.25 * (hi - lo)) for p, (lo, hi) in zip(pieces, bounds)])
+    joins = np.column_stack([bounds[:-1, 1] - inset[:-1], bounds[1:, 0] + inset[1:]]).reshape(-1, 2)
+    return PiecewiseFit(pieces=pieces, bounds=bounds, joins=joins, sigma=sigma)
 
 
 def bisect_roots(f, a: np.ndarray, b: np.ndarray, xtol: float = 1e-12, rtol: float = 4e-16) -> np.ndarray:

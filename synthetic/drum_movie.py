@@ -506,6 +506,14 @@ def default_centre(truth: DrumTruth, side: str, shape: tuple[int, int], px_mm: f
     return float(cx), float(round(cy, 1))
 
 
+# what the truth's H and S are (docs/conventions.md, "H and S are lines of bead centres"): the bed's
+# centres turn with the drum below H, the layer's centres fill H < n < H + R along the normal
+DEFINITIONS = {
+    "H_definition": "H: boundary between the centres of the beads turning with the drum and of the flowing beads",
+    "S_definition": "S: top of the flowing beads' centres, H + R along the normal (q = P R^2); their tops are d/2 higher",
+}
+
+
 def write_truth(path: Path, truth: DrumTruth, attrs: dict) -> None:
     """``truth.h5``: /truth/X_mm, H_mm, S_mm, x_mm, R_mm, theta_deg, q_mm2_per_s and the parameters."""
     path = Path(path)
@@ -648,7 +656,8 @@ def render(doc: dict, out_dir: Path, *, force: bool = False, progress: bool = Fa
     write_scene_toml(out_dir / "scene.toml", out_doc, "rendered by synthetic.drum_movie; truth in truth.h5")
     attrs = {k: v for k, v in asdict(r).items()}
     attrs.update(omega_rpm=omega_rpm, diameter_mm=scene.drum_diameter_mm, pixel_size_mm=px,
-                 fps=scene.fps, bead_diameter_mm=d, theta_floor_b_deg=THETA_FLOOR_B_DEG)
+                 fps=scene.fps, bead_diameter_mm=d, theta_floor_b_deg=THETA_FLOOR_B_DEG,
+                 **DEFINITIONS)
     for v in views:
         attrs[f"{v.name}_centre_px"] = list(v.centre_px)
     write_truth(out_dir / "truth.h5", truth, attrs)

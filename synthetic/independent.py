@@ -1780,6 +1780,7 @@ def render_independent_drum(out_dir: Path, *, seed: int = 0, n_frames: int = 64,
             bead_diameter_mm=d, fps=fps, pixel_size_mm=px, width_px=width_px, height_px=height_px, phi=phi,
             noise=noise, shutter_s=shutter_s, l_mm=geom.l_mm, L_centres_mm=geom.Lc_mm,
             R_max_mm=float(geom.R_mm(0.0)), centre_px=np.array(centre), n_beads=len(X),
+            H_definition="H: boundary between the centres of the beads turning with the drum and of the flowing beads",
             S_definition="S: top of the bead centres' layer (q = p_eff R^2); S_top: S + d/2 along the normal"))
     _write_scene(out_dir, "drum", fps, px, d, {"diameter_mm": diameter_mm, "gap_mm": gap_mm,
                                                "omega_rpm": omega_rpm, "centre_px": list(centre)})

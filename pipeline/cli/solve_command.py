@@ -129,8 +129,8 @@ def compare_with_measurements(cfg, table_path: Path):
     """Predict the steady drum at each Omega the closure table measured; compare centre and R(x).
 
     Returns a DataFrame: omega_rpm, theta_centre_measured_deg, theta_centre_predicted_deg,
-    R_centre_measured_mm, R_centre_predicted_mm, R_rms_mm (predicted against measured R(x) where
-    both exist, matched by the curvilinear coordinate x from P).
+    R_centre_measured_mm, R_centre_predicted_mm, R_rms_mm (predicted against measured R where both
+    exist, matched by the drum-frame abscissa X: :func:`R_rms_by_X`).
     """
     import pandas as pd
 
@@ -144,23 +144,41 @@ def compare_with_measurements(cfg, table_path: Path):
     for omega in sorted(set(drum_runs.omega_rpm)):
         r = drum_runs[drum_runs.omega_rpm == omega]
         try:
-            pred = solve_steady_drum(cfg.closure, float(omega), cfg.drum.diameter_mm, cfg.drum.fill, cfg.drum.n_points)
+            pred = solve_steady_drum(cfg.closure, abs(float(omega)), cfg.drum.diameter_mm, cfg.drum.fill, cfg.drum.n_points)
         except CataractingError as exc:
             rows.append({"omega_rpm": omega, "note": str(exc)})
             continue
         rms = np.nan
         if len(prof):
             m = prof[prof.omega_rpm == omega]
-            ok = np.isfinite(m.R_mm.to_numpy()) & (m.x_mm.to_numpy() <= pred.x_mm.max())
-            if ok.any():
-                rp = np.interp(m.x_mm.to_numpy()[ok], pred.x_mm, pred.R_mm)
-                rms = float(np.sqrt(np.mean((rp - m.R_mm.to_numpy()[ok]) ** 2)))
+            rms = R_rms_by_X(m.X_mm.to_numpy(float), m.R_mm.to_numpy(float), float(omega), pred.X_mm, pred.R_mm)
         seen = lambda col: float(np.mean(col[np.isfinite(col)])) if np.isfinite(col).any() else float("nan")
         rows.append({"omega_rpm": float(omega), "theta_centre_measured_deg": seen(r.theta_centre_deg.to_numpy(float)),
                      "theta_centre_predicted_deg": float(pred.theta_centre_deg),
                      "R_centre_measured_mm": seen(r.R_centre_mm.to_numpy(float)),
                      "R_centre_predicted_mm": float(pred.R_centre_mm), "R_rms_mm": rms, "note": ""})
     return pd.DataFrame(rows)
+
+
+def R_rms_by_X(X_mm: np.ndarray, R_mm: np.ndarray, omega_rpm: float, X_pred_mm: np.ndarray,
+               R_pred_mm: np.ndarray) -> float:
+    """RMS (mm) of predicted minus measured R, matched by the drum-frame abscissa X.
+
+    The measured profile's curvilinear x starts at the uppermost point seen when P is not in view
+    (docs/conventions.md), so x is not the prediction's x from P; X is the same in both.
+    ``X_mm``, ``R_mm``: the measured interface points (gravity frame, mirrored when
+    ``omega_rpm`` < 0); ``X_pred_mm``, ``R_pred_mm``: the predicted steady drum along its interface
+    (flow frame, P at X > 0).  Points outside the predicted X range, or with R not finite, are left
+    out; NaN if none is left.
+    """
+    Xf = np.sign(omega_rpm) * np.asarray(X_mm, dtype=float)  # the flow frame of the prediction
+    R = np.asarray(R_mm, dtype=float)
+    order = np.argsort(X_pred_mm)
+    Xp, Rp = np.asarray(X_pred_mm, dtype=float)[order], np.asarray(R_pred_mm, dtype=float)[order]
+    ok = np.isfinite(R) & np.isfinite(Xf) & (Xf >= Xp[0]) & (Xf <= Xp[-1])
+    if not ok.any():
+        return float("nan")
+    return float(np.sqrt(np.mean((np.interp(Xf[ok], Xp, Rp) - R[ok]) ** 2)))
 
 
 def format_comparison(df) -> list[str]:

@@ -10,7 +10,8 @@
 3. the closures (:func:`closures.fitting.fit_drum`): q from the exact integral of eq. 6,
    scenarios (a) and (b), F/rho from eq. 14, F1/F2 and mu, eta in both conventions, with gamma_dot
    from ``[closure] slice`` (its ``/slice`` attribute ``gamma_dot_per_s``) or
-   ``[closure] gamma_dot_per_s``.
+   ``[closure] gamma_dot_per_s``.  H, S, R, q and p need no shear rate: without one, the stage
+   writes them and says in one line that mu, eta, F/rho and F1/F2 need it.
 
 ``write_drum`` writes the drum's HDF5 layout: ``/interfaces``, ``/interfaces/curvilinear``,
 ``/closures``.  The caller (``drumflow run``) writes the root attributes and ``/timing``.
@@ -60,7 +61,7 @@ class DrumResult:
     curv : appendix C profiles (:class:`closures.geometry.Curvilinear`)
     q_mm2_per_s : exact flow rate along ``curv`` (mm^2/s)
     closures : :class:`closures.fitting.DrumClosures`
-    views : per-view details; gamma_dot_per_s and where it came from
+    views : per-view details; gamma_dot_per_s (None when not given) and where it came from
     timing : seconds per stage (interfaces, curvilinear, closures)
     lag_models : per view, the lag-bias model of H(k) (:class:`pipeline.drum.interfaces.LagBiasModel`)
         behind the zero-lag check
@@ -70,7 +71,7 @@ class DrumResult:
     q_mm2_per_s: np.ndarray
     closures: object
     views: list[ViewResult]
-    gamma_dot_per_s: float
+    gamma_dot_per_s: float | None
     gamma_dot_source: str
     omega_rpm: float
     radius_mm: float
@@ -78,8 +79,12 @@ class DrumResult:
     lag_models: list = field(default_factory=list)
 
     def summary(self) -> str:
-        """A few lines for the terminal: what was seen and what was fitted."""
+        """A few lines for the terminal: what was seen and what was fitted (each fitted scalar as
+        "value +- ci95 (stat) +- sys (sys)" when its systematic is known)."""
+        from pipeline.store.results import with_sys
+
         p, c, s = self.profiles, self.curv, self.closures.scenarios
+        sys = self.closures.systematics()
         seen = np.isfinite(p.H_mm) & np.isfinite(p.S_mm)
         R = c.R_mm[c.valid] if np.any(c.valid) else np.array([np.nan])
         axes = ", ".join(f"[{v.centre_px[0]:.1f}, {v.centre_px[1]:.1f}]{' (rim)' if v.axis_from_rim else ''}"
@@ -88,12 +93,17 @@ class DrumResult:
             f"drum: {len(self.views)} view(s), axis {axes}, {p.n_bursts} bursts",
             f"  H, S seen over X = {np.min(p.X_mm[seen]):.1f} .. {np.max(p.X_mm[seen]):.1f} mm; "
             f"R up to {np.nanmax(R):.1f} mm; x = 0 at {c.x0_kind} (X = {c.x0_X_mm:.1f}, H = {c.x0_H_mm:.1f} mm)",
-            f"  p_a = {s.p_a_per_s:.2f} +- {s.p_a_per_s_ci95:.2f} /s (rms {s.rms_a_mm:.2f} mm), "
-            f"p_b = {s.p_b_per_s:.2f} +- {s.p_b_per_s_ci95:.2f} /s (rms {s.rms_b_mm:.2f} mm), best: {s.best}",
+            f"  p_a = {with_sys(s.p_a_per_s, s.p_a_per_s_ci95, sys.get('p_a_per_s'))} /s (rms {s.rms_a_mm:.2f} mm), "
+            f"p_b = {with_sys(s.p_b_per_s, s.p_b_per_s_ci95, sys.get('p_b_per_s'))} /s (rms {s.rms_b_mm:.2f} mm), "
+            f"best: {s.best}",
         ]
         m = self.closures.mu_eta
-        lines.append(f"  mu = {m.mu:.3f} +- {m.mu_ci95:.3f}, eta = {m.eta_per_m:.1f} +- {m.eta_per_m_ci95:.1f} /m "
-                     f"(gamma_dot {self.gamma_dot_per_s:g} /s from {self.gamma_dot_source})")
+        if m is None:
+            lines.append(f"  {self.closures.needs_gamma_dot}")
+        else:
+            lines.append(f"  mu = {with_sys(m.mu, m.mu_ci95, sys.get('mu'), 3)}, "
+                         f"eta = {with_sys(m.eta_per_m, m.eta_per_m_ci95, sys.get('eta_per_m'), 1)} /m "
+                         f"(gamma_dot {self.gamma_dot_per_s:g} /s from {self.gamma_dot_source})")
         return "\n".join(lines)
 
 
@@ -116,8 +126,9 @@ def omega_of(scene: Scene) -> float:
     return float(w)
 
 
-def gamma_dot_of(scene: Scene) -> tuple[float, str]:
-    """gamma_dot (1/s) and its source: ``[closure] slice`` (attr /slice gamma_dot_per_s) or the value."""
+def gamma_dot_of(scene: Scene) -> tuple[float | None, str]:
+    """gamma_dot (1/s) and its source: ``[closure] slice`` (attr /slice gamma_dot_per_s) or the value;
+    (None, "") when neither is given (the force fits are then left out)."""
     c = scene.closure
     if c.slice:
         path = Path(c.slice)
@@ -134,8 +145,7 @@ def gamma_dot_of(scene: Scene) -> tuple[float, str]:
         return value, str(path)
     if c.gamma_dot_per_s is not None:
         return float(c.gamma_dot_per_s), "closure.gamma_dot_per_s"
-    raise ConfigError(f"{scene.source or 'scene'}: give closure.slice (a slice result) or closure.gamma_dot_per_s "
-                      "(the force fit needs the shear rate)")
+    return None, ""
 
 
 def view_list(scene: Scene) -> list[tuple[Path, tuple[float, float] | None, str]]:
@@ -213,13 +223,16 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
     Raises
     ------
     InputError
-        Omega missing or zero, missing gamma_dot, unreadable frames, a rim that does not fit, no
+        Omega missing or zero, an unreadable closure.slice, unreadable frames, a rim that does not fit, no
         flowing layer found, too few points for appendix C or the fits.
     """
     if scene.scene.kind != "drum":
         raise ConfigError(f"{scene.source or 'scene'}: scene.kind must be \"drum\" for the drum stage")
     omega_rpm = omega_of(scene)
     gamma_dot, gamma_src = gamma_dot_of(scene)
+    if gamma_dot is None:
+        log.warning("%s: no closure.slice or closure.gamma_dot_per_s: H, S, R, q and p only; mu, eta, F/rho "
+                    "and F1/F2 need the shear rate", scene.source or "scene")
     radius_mm = scene.drum.diameter_mm / 2
     timing: dict[str, float] = {}
 
@@ -357,7 +370,8 @@ def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
     write_curvilinear(gc, result.curv, result.q_mm2_per_s)
     gcl = f.create_group("closures")
     write_closures(gcl, result.closures)
-    gcl.attrs["gamma_dot_source"] = result.gamma_dot_source
+    if result.gamma_dot_per_s is not None:
+        gcl.attrs["gamma_dot_source"] = result.gamma_dot_source
     return ["interfaces", "interfaces/curvilinear", "closures"]
 
 

@@ -48,20 +48,28 @@ def write_closures(group, dc: DrumClosures) -> None:
     Datasets: x_mm, q_mm2_per_s, q_integrated_mm2_per_s, R_a_mm, R_b_mm, F_per_rho_mm2_per_s2,
     F_per_rho_fitted_p_mm2_per_s2; groups F1F2 and F1F2_fitted_p with theta_deg, F1_mm_per_s,
     F1_mm_per_s_ci95, F2_per_mm_per_s, F2_per_mm_per_s_ci95, n_points.
+    Without a shear rate (``dc.gamma_dot_per_s`` None) the mu, eta, gamma_dot and F items are not
+    written and the attribute ``needs_gamma_dot`` says, in one line, what they need.
     """
     s, m = dc.scenarios, dc.mu_eta
     write_fitted(group, "p_a_per_s", s.p_a_per_s, s.p_a_per_s_ci95)
     write_fitted(group, "p_b_per_s", s.p_b_per_s, s.p_b_per_s_ci95)
-    write_fitted(group, "mu", m.mu, m.mu_ci95)
-    write_fitted(group, "eta_per_m", m.eta_per_m, m.eta_per_m_ci95)
-    write_fitted(group, "mu_fitted_p", m.mu_fitted_p, m.mu_fitted_p_ci95)
-    write_fitted(group, "eta_fitted_p_per_m", m.eta_fitted_p_per_m, m.eta_fitted_p_per_m_ci95)
     attrs = {"rms_a_mm": s.rms_a_mm, "rms_b_mm": s.rms_b_mm, "best": s.best, "best_reason": s.reason,
-             "slope_contrast": s.slope_contrast, "gamma_dot_per_s": dc.gamma_dot_per_s,
-             "omega_rpm": dc.omega_rpm, "q_agreement": dc.q_agreement, "n_points_mu_eta": m.n_points,
+             "slope_contrast": s.slope_contrast,
+             "omega_rpm": dc.omega_rpm, "q_agreement": dc.q_agreement,
              "L_omega_x_start_mm": dc.slope_range.x_start_mm,
              "L_omega_x_end_mm": dc.slope_range.x_end_mm,
              "L_omega_theta_deg": dc.slope_range.theta_deg}
+    if m is not None:
+        write_fitted(group, "mu", m.mu, m.mu_ci95)
+        write_fitted(group, "eta_per_m", m.eta_per_m, m.eta_per_m_ci95)
+        write_fitted(group, "mu_fitted_p", m.mu_fitted_p, m.mu_fitted_p_ci95)
+        write_fitted(group, "eta_fitted_p_per_m", m.eta_fitted_p_per_m, m.eta_fitted_p_per_m_ci95)
+        attrs["n_points_mu_eta"] = m.n_points
+    if dc.gamma_dot_per_s is not None:
+        attrs["gamma_dot_per_s"] = dc.gamma_dot_per_s
+    else:
+        attrs["needs_gamma_dot"] = dc.needs_gamma_dot
     if dc.best_single_lag:
         attrs["best_single_lag"] = dc.best_single_lag
     s0 = dc.scenarios_zero_lag
@@ -80,9 +88,12 @@ def write_closures(group, dc: DrumClosures) -> None:
     write(group, "q_integrated_mm2_per_s", dc.q_integrated_mm2_per_s, "mm^2/s")
     write(group, "R_a_mm", s.R_a_mm, "mm")
     write(group, "R_b_mm", s.R_b_mm, "mm")
-    write(group, "F_per_rho_mm2_per_s2", dc.F_per_rho_mm2_per_s2, "mm^2/s^2")
-    write(group, "F_per_rho_fitted_p_mm2_per_s2", dc.F_per_rho_fitted_p_mm2_per_s2, "mm^2/s^2")
+    if dc.F_per_rho_mm2_per_s2 is not None:
+        write(group, "F_per_rho_mm2_per_s2", dc.F_per_rho_mm2_per_s2, "mm^2/s^2")
+        write(group, "F_per_rho_fitted_p_mm2_per_s2", dc.F_per_rho_fitted_p_mm2_per_s2, "mm^2/s^2")
     for name, f in (("F1F2", dc.F1F2), ("F1F2_fitted_p", dc.F1F2_fitted_p)):
+        if f is None:
+            continue
         g = group.require_group(name)
         write(g, "theta_deg", f.theta_deg, "deg")
         write(g, "F1_mm_per_s", f.F1_mm_per_s, "mm/s")

@@ -297,6 +297,46 @@ def test_F1F2_skips_thin_bins():
     assert f.theta_deg.size == 0
 
 
+def test_slope_bins_are_chosen_from_the_data():
+    """Truth: counts by construction.  22 slopes over 54.5-57.5 deg (the constant-slope range at
+    6 rpm): 1-deg bins on whole degrees hold 2, 5, 9 and 6 points (none of 10); the data's bins
+    are two of 11, each an ascending run of slopes."""
+    from closures.fitting import slope_bins
+
+    th = np.linspace(54.5, 57.5, 22)
+    use = np.ones(22, bool)
+    assert np.bincount(np.floor(th).astype(int) - 54).max() < 10  # the fixed bins: no fit
+    bins = slope_bins(th, use, bin_deg=1.0)
+    assert [b.size for b in bins] == [11, 11] and th[bins[0]].max() < th[bins[1]].min()
+    wide = np.linspace(30.0, 33.0, 60)  # 3 deg, 60 points: three bins of 20 (width wins)
+    assert [b.size for b in slope_bins(wide, np.ones(60, bool), bin_deg=1.0)] == [20, 20, 20]
+    assert slope_bins(th[:9], use[:9]) == []  # fewer than 10 points: no bin
+    mask = use.copy()
+    mask[::2] = False  # 11 used points: one bin of all of them
+    assert [b.tolist() for b in slope_bins(th, mask)] == [list(range(1, 22, 2))]
+
+
+@pytest.mark.parametrize("omega_rpm", [2.0, 4.0, 6.0])
+def test_F1F2_fitted_at_each_speed_of_a_campaign(omega_rpm):
+    """A small campaign of exact slope-law drums (mu = tan 23.5 deg, eta = 10 1/m, gamma_dot = 34 1/s,
+    p = 14 1/s), sampled one point per 4 mm of X, so that the constant-slope range at 6 rpm holds
+    19 points over ~3 deg, as measured profiles' do (the demo's 6-rpm drum: 22; whole-degree bins
+    left it without a fit): every speed gets F1/F2, with F2 = eta gamma_dot / 3 and
+    F1 = (g/gamma_dot)(sin theta - mu cos theta) (fitted-p convention, eq. 21)."""
+    d = exact.slope_law_drum(omega_rpm=omega_rpm, p=14.0, scenario="a", n=1500)
+    grid = np.arange(d.X_mm.min() + 1.0, d.X_mm.max() - 1.0, 4.0)
+    order = np.argsort(d.X_mm)
+    H = np.interp(grid, d.X_mm[order], d.H_mm[order])
+    S = np.interp(grid, d.X_mm[order], d.S_mm[order])
+    c = curvilinear(grid, H, S, radius_mm=L, wall_tol_mm=5.0)
+    dc = fit_drum(c, omega_rpm, L, GD, n_boot=100)
+    f = dc.F1F2_fitted_p
+    assert f.theta_deg.size >= 1 and np.all(f.n_points >= 10)
+    F1_true = (G_MM_PER_S2 / GD) * (np.sin(np.radians(f.theta_deg)) - MU * np.cos(np.radians(f.theta_deg)))
+    np.testing.assert_allclose(f.F1_mm_per_s, F1_true, rtol=2e-2, atol=0.5)
+    np.testing.assert_allclose(f.F2_per_mm_per_s, 1e-2 * GD / 3, rtol=5e-2)
+
+
 def test_constant_slope_range_finds_the_plateau():
     x = np.linspace(0, 100, 1001)
     th = np.where(x < 40, 40.0, 40.0 - 0.5 * (x - 40))  # 40 deg until x = 40, then falling

@@ -358,3 +358,24 @@ def test_write_curvilinear_layout(tmp_path, chord):
             assert g[name].attrs["units"] == units and g[name].shape == c.x_mm.shape
         assert g.attrs["x0_kind"] == "P"
         assert g.attrs["x0_X_mm"] == pytest.approx(c.x0_X_mm)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_x_and_theta_across_the_unseen_centre_of_two_half_views(curved, seed):
+    """Two half views: the slope-law profile (6 rpm) seen every 2.7 mm with 0.3 mm of noise (the
+    paper's error on H and S, seeded), nothing seen for 28 mm about the centre.  Truth: the exact
+    arc length from P and slope of the profile.  x must go on across the gap and theta be right at
+    its edges; R is not stated on the bridge."""
+    X, H, S = noisy(curved, 0.3, seed=seed, step=9)
+    seen = (X < -2.0) | (X > 26.0)
+    c = curvilinear(X[seen], H[seen], S[seen], radius_mm=L)
+    s_true = _bisect(lambda s: curved.point(s)[0], c.X_mm, 0.0, curved.length_mm)
+    assert c.x0_kind == "P"
+    assert np.max(np.abs(c.x_mm - s_true)) < 1.5  # mm, over the whole profile, across the gap
+    th_true = np.degrees(curved.point(s_true)[2])
+    near = np.abs(c.X_mm - 12.0) < 14.0 + 15.0  # the gap's edges and 15 mm beyond
+    assert np.max(np.abs(c.theta_deg - th_true)[near]) < 2.5
+    assert np.all(np.diff(c.x_mm) > 0)
+    assert not c.valid[np.abs(c.X_mm - 12.0) < 14.0 + 2.0].any()  # no R measured on the bridge
+    inner = c.valid & (c.x_mm > 0.1 * curved.length_mm) & (c.x_mm < 0.9 * curved.length_mm)
+    assert np.sqrt(np.mean((c.R_mm - curved.R(c.x_mm))[inner] ** 2)) < 0.5

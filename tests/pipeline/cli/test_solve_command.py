@@ -154,3 +154,23 @@ def test_example_configs_are_valid(name):
         if cfg.solver.problem == "heap":
             k = float(cfg.closure.selected_thickness(math.radians(cfg.bed.theta_deg)))
             assert cfg.initial.q_in_mm2_per_s == pytest.approx(cfg.closure.p * k * k, rel=1e-3)
+
+
+def test_R_comparison_matches_by_X_not_by_x():
+    """The measured profile is the prediction itself seen without P (its x restarting at the uppermost
+    point seen, as the drum stage writes it) and mirrored for omega < 0: matched by X it agrees to
+    round-off; matched by that x it would be off by the shift.  Truth: the steady drum of the same
+    closure (closures.steady_drum), which is its own exact measurement."""
+    from closures import Bonamy, solve_steady_drum
+    from pipeline.cli.solve_command import R_rms_by_X
+
+    pred = solve_steady_drum(Bonamy(mu=0.4348, p_per_s=14.0), 6.0, 450.0, 0.5, 501)
+    seen = pred.X_mm < 0.6 * pred.X_mm[0]  # P out of view: the uppermost 40 % of X not seen
+    X, R = pred.X_mm[seen], pred.R_mm[seen]
+    x_seen = pred.x_mm[seen] - pred.x_mm[seen][0]
+    by_x = np.sqrt(np.mean((np.interp(x_seen, pred.x_mm, pred.R_mm) - R) ** 2))
+    assert by_x > 3.0  # mm: what matching by x from the uppermost point gave
+    assert R_rms_by_X(X, R, 6.0, pred.X_mm, pred.R_mm) < 1e-9
+    assert R_rms_by_X(-X, R, -6.0, pred.X_mm, pred.R_mm) < 1e-9  # mirrored drum, same flow frame
+    # a measured R 1 mm thicker everywhere reads 1 mm; points outside the prediction are left out
+    assert R_rms_by_X(np.append(X, 400.0), np.append(R + 1.0, 5.0), 6.0, pred.X_mm, pred.R_mm) == pytest.approx(1.0)

@@ -81,6 +81,29 @@ def test_curved_interface_picks_the_scenario(curved6):
         assert m.eta_fitted_p_per_m == pytest.approx(10.0, rel=0.25)
 
 
+def test_two_halves_x_and_theta_across_the_unseen_centre(curved6):
+    """Both halves, nothing seen for ~27 mm about the centre.  Truth: the renderer's x (arc length
+    from P) and theta along its interface.  The arc across the gap and theta at its edges must be
+    right (a fit reaching across the gap made the arc 63 mm against 41.5 and theta 14 deg off)."""
+    _, out, res = curved6
+    t, c = truth_of(out), res.curv
+    order = np.argsort(t["X_mm"])
+    x_true = np.interp(c.X_mm, t["X_mm"][order], t["x_mm"][order])
+    th_true = np.interp(c.X_mm, t["X_mm"][order], t["theta_deg"][order])
+    Xs = res.profiles.X_mm[np.isfinite(res.profiles.H_mm)]
+    k = int(np.argmax(np.diff(Xs)))
+    lo, hi = Xs[k], Xs[k + 1]
+    assert hi - lo > 20.0  # the unseen centre
+    i_lo, i_hi = np.flatnonzero(c.X_mm <= lo).min(), np.flatnonzero(c.X_mm >= hi).max()  # x grows downhill
+    arc, arc_true = c.x_mm[i_lo] - c.x_mm[i_hi], x_true[i_lo] - x_true[i_hi]
+    assert abs(arc - arc_true) < 2.0  # mm
+    near = (c.X_mm > lo - 15.0) & (c.X_mm < hi + 15.0)
+    assert np.max(np.abs(c.theta_deg - th_true)[near]) < 4.0  # deg
+    dx = (c.x_mm - x_true) - (c.x_mm - x_true)[np.isfinite(x_true)][0]  # x0 may be the uppermost point
+    assert np.nanmax(np.abs(dx)) < 5.0
+    assert not c.valid[(c.X_mm > lo) & (c.X_mm < hi)].any()
+
+
 @pytest.mark.parametrize("scenario", ["a", "b"])
 def test_one_half_of_a_curved_movie_picks_the_scenario(scenario, tmp_path):
     """One left half at 6 rpm sees slopes from ~0 to ~39 deg: enough to tell (a) from (b) alone
@@ -153,6 +176,36 @@ def test_gamma_dot_from_a_slice_result(straight3, tmp_path):
     assert res.gamma_dot_per_s == 30.0 and res.closures.gamma_dot_per_s == 30.0
 
 
+def test_without_gamma_dot_everything_but_the_force_fits(straight3, tmp_path):
+    """No closure.slice nor gamma_dot_per_s: H, S, R, q and p are measured and written, mu, eta and
+    F are not, and one attribute says what they need.  Truth: the renderer's straight chord, p = 14 /s,
+    and the exact q of eq. 6 on the written H."""
+    out, with_g = straight3
+    doc = read_toml(out / "scene.toml")
+    doc["closure"] = {"n_boot": 200}
+    doc["interfaces"] = {"bursts": 2}
+    res = analyse_drum(scene_from_doc(doc, base=out))
+    assert res.gamma_dot_per_s is None and res.closures.mu_eta is None and res.closures.F1F2 is None
+    assert "need the shear rate" in res.summary()
+    # the same H, S, R and p as the run given gamma_dot (the shear rate enters only the force fits)
+    assert np.array_equal(res.profiles.H_mm, with_g.profiles.H_mm, equal_nan=True)
+    assert res.closures.scenarios.p_a_per_s == pytest.approx(with_g.closures.scenarios.p_a_per_s)
+    assert abs(res.closures.scenarios.p_a_per_s / 14.0 - 1) < 0.1
+    with atomic_h5(tmp_path / "out.h5") as f:
+        write_drum(f, res)
+    with h5py.File(tmp_path / "out.h5", "r") as f:
+        for name in ("X_mm", "H_mm", "S_mm"):
+            assert np.isfinite(f["interfaces"][name][()]).sum() > 100
+        cur, cl = f["interfaces/curvilinear"], f["closures"].attrs
+        R = cur["R_mm"][()]
+        assert np.nanmax(R) > 5 and "units" in cur["q_mm2_per_s"].attrs
+        X, H = cur["X_mm"][()], cur["H_mm"][()]
+        assert np.allclose(cur["q_mm2_per_s"][()], 0.5 * 3 * 2 * math.pi / 60 * (225.0 ** 2 - X ** 2 - H ** 2))
+        assert "p_a_per_s_ci95" in cl and "p_b_per_s" in cl and cl["best"] in ("a", "b", "undecided")
+        assert not {"mu", "eta_per_m", "gamma_dot_per_s"} & set(cl) and "F1F2" not in f["closures"]
+        assert "closure.gamma_dot_per_s" in cl["needs_gamma_dot"]
+
+
 def test_bad_input(straight3, tmp_path):
     out, _ = straight3
     doc = read_toml(out / "scene.toml")
@@ -161,8 +214,6 @@ def test_bad_input(straight3, tmp_path):
         analyse_drum(scene_from_doc(bad, base=out))
     with pytest.raises(ConfigError, match="omega_rpm = 0"):
         scene_from_doc({**doc, "drum": {**doc["drum"], "omega_rpm": 0.0}}, base=out)
-    with pytest.raises(ConfigError, match="gamma_dot"):
-        analyse_drum(scene_from_doc({**doc, "closure": {}}, base=out))
     with pytest.raises(InputError, match="not found"):
         analyse_drum(scene_from_doc({**doc, "closure": {"slice": "missing.h5"}}, base=out))
     with pytest.raises(ConfigError, match="unknown key views\\[0\\].colour"):
