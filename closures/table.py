@@ -9,6 +9,13 @@ Each run brings its own estimate with a 95 % interval (bootstrap for the drum fi
 for the slice).  Across runs an estimate is the inverse-variance weighted mean; its interval is
 widened by the Birge ratio sqrt(chi^2 / dof) when the runs scatter more than their intervals allow,
 so a parameter that truly varies between runs does not get a falsely tight interval.
+
+A run may also bring a systematic estimate NAME_sys (docs/uncertainties.md).  Systematics are
+correlated between runs (the same lag of the interface, the same placement of the free surface in
+every movie), so they do not average down with the number of runs: the combined systematic is the
+mean of the runs' systematics weighted as their values are (inverse variance), not a quadrature
+sum over sqrt(n).  Runs without one (older outputs) are left out of that mean; with none at all
+the combined estimate has no systematic.
 """
 from __future__ import annotations
 
@@ -45,6 +52,10 @@ class Estimate:
     birge : float
         The Birge ratio sqrt(chi^2 / dof) of the runs about the mean, at least 1 (1 for a single
         run) (1).
+    sys : float or None
+        The combined systematic estimate (same units): the runs' NAME_sys weighted as the values
+        are, since systematics are correlated between runs and do not average down; None when
+        no run used had one.
 
     Examples
     --------
@@ -57,27 +68,35 @@ class Estimate:
     ci95: float
     n_runs: int
     birge: float = 1.0   # sqrt(chi^2/dof) of the runs about the mean (1 when a single run)
+    sys: float | None = None
 
 
-def combine(values, ci95s) -> Estimate:
-    """Inverse-variance weighted mean of run estimates (NaNs ignored).
+def combine(values, ci95s, sys=None) -> Estimate:
+    """Inverse-variance weighted mean of run estimates (NaNs ignored), with their systematic.
 
     Parameters
     ----------
     values, ci95s : array_like, shape (n,)
         The runs' estimates and their 95 % half-widths (same units).
+    sys : array_like, shape (n,), optional
+        The runs' systematic estimates NAME_sys (same units; NaN for a run without one).
+        Systematics are correlated between runs, so they are combined with the values' weights
+        (a weighted mean, which does not shrink with more runs), over the runs that have one.
 
     Returns
     -------
     Estimate
         The mean, its 95 % half-width (widened by the Birge ratio when the runs scatter more than
-        their intervals allow), the number of runs used and the Birge ratio.
+        their intervals allow), the number of runs used, the Birge ratio and the combined
+        systematic (None when no run used had one).
 
     Examples
     --------
     >>> e = combine([1.0, 1.0, float("nan")], [0.1, 0.1, 0.1])
-    >>> e.value, round(e.ci95, 4), e.n_runs
-    (1.0, 0.0707, 2)
+    >>> e.value, round(e.ci95, 4), e.n_runs, e.sys
+    (1.0, 0.0707, 2, None)
+    >>> round(combine([1.0, 1.2], [0.1, 0.2], sys=[0.05, 0.10]).sys, 3)
+    0.06
     """
     v = np.asarray(values, float)
     s = np.asarray(ci95s, float) / Z95
@@ -92,7 +111,22 @@ def combine(values, ci95s) -> Estimate:
     if v.size > 1:
         chi2 = float(np.sum(w * (v - mean) ** 2))
         birge = max(1.0, math.sqrt(chi2 / (v.size - 1)))
-    return Estimate(mean, Z95 * se * birge, int(v.size), birge)
+    return Estimate(mean, Z95 * se * birge, int(v.size), birge, correlated_sys(sys, w, ok))
+
+
+def correlated_sys(sys, w: np.ndarray, ok: np.ndarray) -> float | None:
+    """The weighted mean of the runs' systematics ``sys`` (shape (n,), NaN where a run has none)
+    with the values' weights ``w`` (of the runs ``ok``, a mask of shape (n,)); None if none has one.
+
+    A weighted mean, not a quadrature sum over sqrt(n): the systematic of every run comes from the
+    same cause, so it is fully correlated between runs and more runs do not reduce it."""
+    if sys is None:
+        return None
+    e = np.asarray(sys, float)[ok]
+    has = np.isfinite(e)
+    if not has.any():
+        return None
+    return float(np.sum(w[has] * e[has]) / np.sum(w[has]))
 
 
 def weighted_slope(x, y, ci95) -> tuple[float, float]:
@@ -228,7 +262,8 @@ def build_table(records: list[RunRecord]) -> ClosureTable:
     Returns
     -------
     ClosureTable
-        Combined scalars (inverse-variance means, 95 % intervals widened by the Birge ratio), the
+        Combined scalars (inverse-variance means, 95 % intervals widened by the Birge ratio, the
+        runs' NAME_sys combined with the same weights where the runs have them), the
         runs, the F1F2 rows, the profiles, the slopes of gamma_dot against R (1/(s mm)) and theta
         (1/(s deg)) and the favoured flux scenario.
 
@@ -256,16 +291,18 @@ def build_table(records: list[RunRecord]) -> ClosureTable:
     sl = runs[runs.kind == "slice"] if "kind" in runs else runs.iloc[:0]
     dr = runs[runs.kind == "drum"] if "kind" in runs else runs.iloc[:0]
     col = lambda df, k: df[k] if k in df else pd.Series(dtype=float)
+    sys_of = lambda df, k: df[k + "_sys"] if k + "_sys" in df else None
     scal: dict[str, Estimate] = {}
     if len(sl):
-        scal["gamma_dot_per_s"] = combine(sl.gamma_dot_per_s, sl.gamma_dot_per_s_ci95)
-        scal["lambda_creep_mm"] = combine(sl.lambda_creep_mm, sl.lambda_creep_mm_ci95)
+        for k in ("gamma_dot_per_s", "lambda_creep_mm"):
+            scal[k] = combine(sl[k], sl[k + "_ci95"], sys_of(sl, k))
     elif len(dr):  # the shear rate the drum fits used (from their configs or slice results)
         g = col(dr, "gamma_dot_drum_per_s").to_numpy(float)
-        scal["gamma_dot_per_s"] = Estimate(float(np.nanmean(g)), math.nan, len(g))
+        g = g[np.isfinite(g)]  # drum runs fitted without a shear rate have none
+        scal["gamma_dot_per_s"] = Estimate(float(np.mean(g)) if g.size else math.nan, math.nan, int(g.size))
     for k in ("p_a_per_s", "p_b_per_s", "mu", "eta_per_m", "mu_fitted_p", "eta_fitted_p_per_m"):
         if len(dr):
-            scal[k] = combine(dr[k], dr[k + "_ci95"])
+            scal[k] = combine(dr[k], dr[k + "_ci95"], sys_of(dr, k))
     F1F2 = pd.concat(f12s, ignore_index=True) if f12s else pd.DataFrame(
         columns=["theta_deg", "F1_mm_per_s", "F1_mm_per_s_ci95", "F2_per_mm_per_s", "F2_per_mm_per_s_ci95", "omega_rpm"])
     if len(F1F2):
@@ -287,18 +324,25 @@ def build_table(records: list[RunRecord]) -> ClosureTable:
 
 
 def scalar_rows(t: ClosureTable) -> pd.DataFrame:
-    return pd.DataFrame([{"name": k, "value": e.value, "ci95": e.ci95, "units": units_of(k), "n_runs": e.n_runs,
-                          "birge_ratio": e.birge} for k, e in t.scalars.items()])
+    """One row per combined scalar: name, value, ci95, sys (NaN without a systematic), units,
+    n_runs, birge_ratio."""
+    return pd.DataFrame([{"name": k, "value": e.value, "ci95": e.ci95, "sys": math.nan if e.sys is None else e.sys,
+                          "units": units_of(k), "n_runs": e.n_runs, "birge_ratio": e.birge}
+                         for k, e in t.scalars.items()])
 
 
 def to_markdown(t: ClosureTable) -> str:
-    lines = ["| closure | value | 95 % interval | units | runs |", "|---|---|---|---|---|"]
+    """The table as Markdown: the combined scalars (95 % interval and systematic, "-" without
+    one), the slopes of gamma_dot, the verdicts and the F1(theta), F2 rows."""
+    lines = ["| closure | value | 95 % interval | systematic | units | runs |", "|---|---|---|---|---|---|"]
     for _, r in scalar_rows(t).iterrows():
-        lines.append(f"| {r['name']} | {r['value']:.4g} | +- {r['ci95']:.2g} | {r['units']} | {r['n_runs']} |")
+        sys_text = f"+- {r['sys']:.2g}" if math.isfinite(r["sys"]) else "-"
+        lines.append(f"| {r['name']} | {r['value']:.4g} | +- {r['ci95']:.2g} | {sys_text} | {r['units']} | "
+                     f"{r['n_runs']} |")
     b, hw = t.gamma_dot_vs_R
-    lines.append(f"| d gamma_dot / d R | {b:.3g} | +- {hw:.2g} | 1/(s mm) | |")
+    lines.append(f"| d gamma_dot / d R | {b:.3g} | +- {hw:.2g} | - | 1/(s mm) | |")
     b, hw = t.gamma_dot_vs_theta
-    lines.append(f"| d gamma_dot / d theta | {b:.3g} | +- {hw:.2g} | 1/(s deg) | |")
+    lines.append(f"| d gamma_dot / d theta | {b:.3g} | +- {hw:.2g} | - | 1/(s deg) | |")
     lines.append(f"\ngamma_dot independent of R and theta: {t.gamma_dot_independent}; best flux scenario: {t.best}\n")
     if len(t.F1F2):
         lines += ["| Omega (rpm) | theta (deg) | F1 (mm/s) | F2 (1/(mm s)) |", "|---|---|---|---|"]
@@ -314,8 +358,9 @@ SUFFIX_UNITS = (("_per_mm_per_s", "1/(mm s)"), ("_mm_per_s", "mm/s"), ("_per_s_p
 
 
 def units_of(column: str) -> str:
-    """Units from a column's name (the project's convention: units live in names)."""
-    base = column[:-5] if column.endswith("_ci95") else column
+    """Units from a column's name (the project's convention: units live in names; NAME_ci95 and
+    NAME_sys have NAME's units)."""
+    base = column.removesuffix("_ci95").removesuffix("_sys")
     for suffix, units in SUFFIX_UNITS:
         if base.endswith(suffix):
             return units

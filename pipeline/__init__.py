@@ -4,6 +4,8 @@ The public Python API, in the conventions of trackpy and pims:
 
 * :func:`open_frames`: any movie (a directory of images, a multipage TIFF, a ``.cine``, a
   ``.mraw``, a video file, a numpy stack, a pims sequence) as one lazy sequence of 2-D frames;
+* :func:`prepare`: real camera frames readied (region of interest, static background, flat
+  field, flicker, dead pixels), every step off unless asked for;
 * :func:`locate` (one frame) and :func:`batch` (a movie): bead centres as a DataFrame with
   trackpy's columns ``y``, ``x``, ``mass``, ``size`` (and ``frame``);
 * :func:`link`: those features into tracks, a DataFrame with a ``particle`` column that
@@ -25,13 +27,14 @@ Examples
 ['FrameSource', 'Results', 'batch']
 """
 
-__all__ = ["open_frames", "locate", "batch", "link", "load_scene", "run_scene", "load_results",
+__all__ = ["open_frames", "prepare", "locate", "batch", "link", "load_scene", "run_scene", "load_results",
            "FrameSource", "Results"]
 
 _WHERE = {
     "open_frames": "pipeline.frames",
     "FrameSource": "pipeline.frames",
     "locate": "pipeline.api",
+    "prepare": "pipeline.api",
     "batch": "pipeline.api",
     "link": "pipeline.api",
     "run_scene": "pipeline.api",

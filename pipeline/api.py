@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from pipeline.config.scene import Scene
     from pipeline.store.results import Results
 
-__all__ = ["locate", "batch", "link", "load_scene", "run_scene", "load_results"]
+__all__ = ["locate", "batch", "link", "prepare", "load_scene", "run_scene", "load_results"]
 
 FEATURE_COLUMNS = ("y", "x", "mass", "size", "area_px")
 
@@ -53,6 +53,39 @@ def _settings(diameter: float, invert: bool, method: str, threshold, background:
                           noise_px=float(noise_size))
 
 
+def _resolve_auto(frames, diameter, invert, method: str):
+    """``diameter`` / ``invert`` / ``method`` with "auto" decided from the frames
+    (:func:`pipeline.slice.autoparams.guess_parameters`); returns them and the record of the choice
+    (None when nothing was "auto")."""
+    if not (isinstance(diameter, str) or isinstance(invert, str)):
+        return diameter, invert, method, None
+    from pipeline.slice.autoparams import guess_parameters
+
+    for name, value in (("diameter", diameter), ("invert", invert)):
+        if isinstance(value, str) and value != "auto":
+            raise ValueError(f"{name} must be 'auto' or a value, got {value!r}")
+    g = guess_parameters(frames)
+    diameter = g.size_px if diameter == "auto" else diameter
+    invert = g.invert if invert == "auto" else invert
+    method = g.method if method == "auto" else method
+    return diameter, invert, method, {"size_px": float(diameter), "invert": bool(invert), "method": method,
+                                      "reasons": g.reasons}
+
+
+def _dense_columns(df: "pd.DataFrame") -> None:
+    """The dense estimator's ``resolved`` codes as names and the bead ``class`` from ``diameter_px``
+    (the class diameters in ``df.attrs["class_diameters_px"]``), in place."""
+    import pandas as pd
+
+    from pipeline.slice.separate import RESOLVED_NAMES, classify_sizes
+
+    names = [RESOLVED_NAMES[k] for k in sorted(RESOLVED_NAMES)]
+    df["resolved"] = pd.Categorical.from_codes(df["resolved"].to_numpy(np.int64), names)
+    klass, diameters = classify_sizes(df["diameter_px"].to_numpy())
+    df["class"] = klass
+    df.attrs["class_diameters_px"] = list(diameters)
+
+
 def _table(feats, minmass: float | None) -> "pd.DataFrame":
     import pandas as pd
 
@@ -61,6 +94,9 @@ def _table(feats, minmass: float | None) -> "pd.DataFrame":
                        "mass": np.asarray(feats.mass, np.float64),
                        "size": np.sqrt(area / (2 * math.pi)).astype(np.float64),
                        "area_px": area.astype(np.int64)})
+    if feats.diameter_px is not None:  # the dense estimator: codes here, names and classes per table
+        df["diameter_px"] = np.asarray(feats.diameter_px, np.float64)
+        df["resolved"] = np.asarray(feats.resolved, np.int64)
     if minmass is not None:
         df = df[df["mass"] >= minmass].reset_index(drop=True)
     return df
@@ -83,14 +119,16 @@ def locate(frame: np.ndarray, diameter: float, *, invert: bool = False, method: 
         Typical particle (highlight) diameter (px), as trackpy's ``diameter`` (need not be odd).
         It sets every size the defaults derive from: the background filter (3 x diameter), the
         smallest and largest blob kept (diameter^2 / 10 and 4 x diameter^2 px) and, with
-        ``method="auto"``, the estimator.
-    invert : bool
-        Dark particles on a bright background.
-    method : {"auto", "gaussian", "disc", "grey", "binary", "trackpy"}
+        ``method="auto"``, the estimator.  ``"auto"``: guessed from the frame
+        (:func:`pipeline.slice.autoparams.guess_parameters`), with the estimator.
+    invert : bool or "auto"
+        Dark particles on a bright background; ``"auto"``: decided from the frame.
+    method : {"auto", "gaussian", "disc", "dense", "grey", "binary", "trackpy"}
         Centroid estimator.  ``"auto"`` (the default of the CLI and of scenes) is ``"gaussian"``
-        below 8 px, a Gaussian-weighted centre of mass for compact highlights, and ``"disc"``
+        below 8 px, a Gaussian-weighted centre of mass for compact highlights, ``"disc"``
         from 8 px, the centre of mass in a disc of the band-passed signal for large, blurry
-        particles (see :mod:`pipeline.slice.locate`).
+        particles, and ``"dense"`` from 15 px, discs separated where they touch and located by
+        their free edges (see :mod:`pipeline.slice.locate` and :mod:`pipeline.slice.separate`).
     threshold : {"auto", "otsu", "adaptive"} or float
         Binarisation: ``"auto"`` (Otsu's level lowered to keep dim particles), ``"otsu"``,
         ``"adaptive"`` (local mean), or a fixed grey level above the background.
@@ -116,7 +154,14 @@ def locate(frame: np.ndarray, diameter: float, *, invert: bool = False, method: 
         - ``size`` : float, ``sqrt(area_px / 2 pi)`` (px): the radius of gyration of a uniform
           disc of the blob's area (trackpy's ``size`` weights by brightness instead);
         - ``area_px`` : int, the binary blob's area (px; ``"disc"``: of the blob the particle was
-          found in, which may hold several).
+          found in, which may hold several; ``"dense"``: of the fitted circle);
+        - ``"dense"`` only: ``diameter_px`` (float, px, the fitted circle's), ``resolved``
+          (``"isolated"``: alone in its binary blob, ``"split"``: cut out of a merged blob) and
+          ``class`` (int: 0, or with two bead sizes 0 the smaller and 1 the larger; their median
+          diameters in ``attrs["class_diameters_px"]``).
+
+        ``attrs["parameters"]`` holds the ``size_px``, ``invert`` and ``method`` used (and, when
+        any was ``"auto"``, the guess's ``reasons``).
 
     See Also
     --------
@@ -142,9 +187,14 @@ def locate(frame: np.ndarray, diameter: float, *, invert: bool = False, method: 
     from pipeline.frames.array import rgb_to_grey
     from pipeline.slice.slice_stage import locate_image
 
-    bs, ls = _settings(diameter, invert, method, threshold, background, min_area, max_area, noise_size)
     img = rgb_to_grey(np.asarray(frame))
-    return _table(locate_image(img, bs, ls), minmass)
+    diameter, invert, method, chosen = _resolve_auto(img, diameter, invert, method)
+    bs, ls = _settings(diameter, invert, method, threshold, background, min_area, max_area, noise_size)
+    df = _table(locate_image(img, bs, ls), minmass)
+    if "resolved" in df:
+        _dense_columns(df)
+    df.attrs["parameters"] = chosen or {"size_px": float(diameter), "invert": bool(invert), "method": ls.method}
+    return df
 
 
 def batch(frames, diameter: float, *, invert: bool = False, method: str = "auto", threshold: float | str = "auto",
@@ -184,18 +234,109 @@ def batch(frames, diameter: float, *, invert: bool = False, method: str = "auto"
     from pipeline.frames import open_frames
     from pipeline.slice.slice_stage import locate_image
 
-    bs, ls = _settings(diameter, invert, method, threshold, background, min_area, max_area, noise_size)
     source = open_frames(frames)
+    chosen = None
+    if isinstance(diameter, str) or isinstance(invert, str):
+        from pipeline.slice.autoparams import MAX_FRAMES
+
+        first = [source.get_frame(i) for i in range(min(len(source), MAX_FRAMES))]
+        diameter, invert, method, chosen = _resolve_auto(first, diameter, invert, method)
+    bs, ls = _settings(diameter, invert, method, threshold, background, min_area, max_area, noise_size)
     numbers = getattr(source, "frame_numbers", None) or range(len(source))
+    roi = getattr(source, "roi", None)  # prepared frames (:func:`prepare`): features outside are dropped
     parts = []
     for k, img in zip(numbers, source):
         df = _table(locate_image(img, bs, ls), minmass)
+        if roi is not None:
+            from pipeline.slice.prepare import inside
+
+            df = df[inside(roi, df["x"].to_numpy(), df["y"].to_numpy())].reset_index(drop=True)
         df["frame"] = np.int64(k)
         parts.append(df)
     if not parts:
-        return pd.DataFrame({c: pd.Series(dtype=np.int64 if c in ("area_px", "frame") else np.float64)
-                             for c in FEATURE_COLUMNS + ("frame",)})
-    return pd.concat(parts, ignore_index=True)
+        out = pd.DataFrame({c: pd.Series(dtype=np.int64 if c in ("area_px", "frame") else np.float64)
+                            for c in FEATURE_COLUMNS + ("frame",)})
+    else:
+        out = pd.concat(parts, ignore_index=True)
+    if "resolved" in out:  # classes over the whole movie, so that they agree between frames
+        _dense_columns(out)
+    out.attrs["parameters"] = chosen or {"size_px": float(diameter), "invert": bool(invert), "method": ls.method}
+    return out
+
+
+def prepare(frames, *, roi=None, background: str = "none", background_frames: int = 50, flat_field: float = 0.0,
+            gain: str = "none", dead_pixels="none", invert: bool = False, timestamps=None):
+    """Prepare real camera frames for :func:`batch`: region of interest, static background, flat
+    field, flicker and dead pixels; every step off unless asked for.
+
+    The steps and their order are those of :mod:`pipeline.slice.prepare` (the ``[prepare]`` table
+    of a scene).  Grey levels are not rescaled (12-bit data in 16-bit containers keep their
+    values); a frame is float32 once a grey-level step runs.
+
+    Parameters
+    ----------
+    frames : path, FrameSource, (n, rows, cols) array or sequence of frames
+        Anything :func:`pipeline.open_frames` opens (colour frames become grey there, once).
+    roi : str, Path, dict or array, optional
+        A mask file (image, non-zero = inside; MATLAB ``.mat``; ``.npy``), ``{"polygon_px": [[x, y], ...]}``,
+        ``{"circle_px": [cx, cy, r]}`` (px) or a (rows, cols) array.  Outside is set to a neutral
+        grey level, and :func:`batch` drops the features whose centre falls outside.
+    background : {"none", "median"}
+        Subtract the per-pixel median of ``background_frames`` frames spread over the movie.
+    background_frames : int
+        Frames sampled for the background, the reference level of ``gain`` and the dead pixels.
+    flat_field : float
+        > 0: divide by the Gaussian low-pass (sigma, px) of the median frame (uneven lighting).
+    gain : {"none", "per_frame"}
+        Divide each frame by median(frame) / median(reference) (flickering illumination).
+    dead_pixels : "none", "auto" or list of [x, y]
+        Pixels stuck over the sampled frames (``"auto"``), or listed, replaced by the median of
+        their 8 neighbours.
+    invert : bool
+        Dark particles on a bright background (the background is subtracted the other way, so
+        the prepared frames have bright particles: locate them with ``invert=False``).
+    timestamps : str, Path or (n,) array, optional
+        Frame times (s): a file (one time per line, or ``frame, time``) or an array; default the
+        source's own.
+
+    Returns
+    -------
+    FrameSource
+        The prepared frames, lazily (``len``, ``[i]``, iteration, ``frame_shape``, ``dtype``,
+        ``timestamps``), with ``roi`` the (rows, cols) bool mask or None.
+
+    Examples
+    --------
+    A bright static stripe and a hot pixel on every frame, a particle moving across; the median
+    background removes the stripe, the ROI the left edge, and the hot pixel is repaired:
+
+    >>> import numpy as np
+    >>> import pipeline
+    >>> yy, xx = np.mgrid[0:40, 0:60]
+    >>> movie = np.stack([20 + 150 * np.exp(-((xx - 15 - 6 * k) ** 2 + (yy - 20) ** 2) / (2 * 1.35 ** 2))
+    ...                   + 100 * (np.abs(yy - 8) < 2) for k in range(6)]).astype(np.uint16)
+    >>> movie[:, 30, 40] = 4095
+    >>> movie[:, 20, 2] = 4095
+    >>> ready = pipeline.prepare(movie, roi={"polygon_px": [[5, 0], [59, 0], [59, 39], [5, 39]]},
+    ...                          background="median", dead_pixels="auto")
+    >>> ready.dtype, int(ready.roi.sum())
+    (dtype('float32'), 2200)
+    >>> f = pipeline.batch(ready, 5)
+    >>> f[["frame", "x", "y"]].round(1).to_numpy().tolist()
+    [[0.0, 15.0, 20.0], [1.0, 21.0, 20.0], [2.0, 27.0, 20.0], [3.0, 33.0, 20.0], [4.0, 39.0, 20.0], [5.0, 45.0, 20.0]]
+    """
+    from pipeline.frames import open_frames
+    from pipeline.slice.prepare import PreparedFrames, build_preparation, read_timestamps
+
+    source = open_frames(frames)
+    prep = build_preparation(source, roi=roi, background=background, background_frames=background_frames,
+                             flat_field_px=float(flat_field), gain=gain, dead_pixels=dead_pixels, invert=invert)
+    stamps = None
+    if isinstance(timestamps, (str, Path)):
+        stamps = read_timestamps(timestamps, len(source))
+    elif timestamps is not None:
+        stamps = np.asarray(timestamps, np.float64)
+    return PreparedFrames(source, prep, stamps)
 
 
 def _runs(frames: np.ndarray, window: int) -> Iterable[np.ndarray]:
@@ -208,7 +349,8 @@ def _runs(frames: np.ndarray, window: int) -> Iterable[np.ndarray]:
 
 
 def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min_length: int = 5,
-         tolerance: float | None = None, join_windows: bool = True) -> "pd.DataFrame":
+         tolerance: float | None = None, join_windows: bool = True, predict: str = "auto",
+         field_tile: int = 64) -> "pd.DataFrame":
     """Link located features into tracks, window by window, with the paper's predictive linker.
 
     The frames are cut into disjoint windows of ``window`` frames (frames ``0..window-1``,
@@ -242,13 +384,25 @@ def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min
         scene's d / 6 beside its d / 2).
     join_windows : bool
         Continue particles across window boundaries where the continuation is unambiguous.
+    predict : {"auto", "previous", "field", "off"}
+        Where a feature's first step is searched: ``"previous"`` (or ``"off"``) around the feature
+        itself, within ``search_range`` (the paper's linker); ``"field"`` around the feature plus
+        the window's coarse displacement field (FFT cross-correlation of the frames' feature maps,
+        or the previous window's tracks), within ``search_range``, which is then the field's
+        uncertainty: for particles moving more than half their spacing per frame; ``"auto"``
+        ``"previous"`` when that links the first window well (half its features tracked, at most
+        10 % of the decisions ambiguous), else whichever of the two links more (see
+        :class:`pipeline.slice.link.LinkSettings`).
+    field_tile : int
+        Tile of the displacement field (px); it measures displacements up to half of it.
 
     Returns
     -------
     pandas.DataFrame
         One row per (particle, frame), in trackpy's layout: the input's columns (``x_px``,
         ``y_px`` renamed ``x``, ``y``) and ``particle`` (int, numbered from 0 in window order), sorted
-        by ``frame`` then ``particle``, with a fresh index.
+        by ``frame`` then ``particle``, with a fresh index.  ``attrs["ambiguous_fraction"]`` is the
+        fraction of link decisions refused as ambiguous, ``attrs["predict"]`` the mode used.
 
     Examples
     --------
@@ -271,7 +425,7 @@ def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min
     """
     import pandas as pd
 
-    from pipeline.slice.link import LinkSettings, link_window
+    from pipeline.slice.link import Linker, LinkSettings
 
     if not isinstance(features, pd.DataFrame):
         raise TypeError(f"features must be a pandas DataFrame, not {type(features).__name__}")
@@ -284,7 +438,9 @@ def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min
     if window < 3 or not 2 <= min_length <= window:
         raise ValueError(f"need window >= 3 and 2 <= min_length <= window, got window={window}, min_length={min_length}")
     settings = LinkSettings(window=int(window), min_length=int(min_length), search_px=float(search_range),
-                            tolerance_px=float(tolerance) if tolerance else float(search_range) / 3)
+                            tolerance_px=float(tolerance) if tolerance else float(search_range) / 3,
+                            predict=str(predict), field_tile_px=int(field_tile))
+    linker = Linker(settings)
     if "particle" in df:
         df = df.drop(columns="particle")
     df = df.reset_index(drop=True)
@@ -301,7 +457,7 @@ def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min
         if run.size < settings.min_length:
             continue
         spans = [where[int(f)] for f in run]
-        wt = link_window([xy[a:b] for a, b in spans], settings, int(run[0]))
+        wt = linker([xy[a:b] for a, b in spans], int(run[0]))
         members = np.asarray(wt.members)
         if not members.size:
             continue
@@ -319,7 +475,10 @@ def link(features: "pd.DataFrame", search_range: float, *, window: int = 10, min
         take, pid = np.zeros(0, np.int64), np.zeros(0, np.int64)
     out = df.iloc[take].copy()
     out["particle"] = pid.astype(np.int64)
-    return out.sort_values(["frame", "particle"], kind="stable").reset_index(drop=True)
+    out = out.sort_values(["frame", "particle"], kind="stable").reset_index(drop=True)
+    out.attrs["ambiguous_fraction"] = linker.ambiguous_fraction
+    out.attrs["predict"] = linker.mode
+    return out
 
 
 def _track_ends(members: np.ndarray, firsts: np.ndarray, run: np.ndarray, xy: np.ndarray, first_id: int) -> dict:

@@ -10,7 +10,10 @@
   analysis;
 * :func:`campaign_docs` and :data:`TRUE_CLOSURE` give the demo campaign's scenes (and its true
   closure: :class:`closures.Bonamy` parameters); :data:`DEFAULT_SLICE` is the paper's elementary
-  slice as a scene document (:mod:`synthetic.demo_scenes`).
+  slice as a scene document (:mod:`synthetic.demo_scenes`);
+* :func:`render_backlit` / :class:`BacklitRender` draw one frame of a dense packing of large beads
+  (dark discs on a backlight, bright discs or ring beads; one or two sizes) with the true centres,
+  diameters and classes (:mod:`synthetic.backlit`).
 
 Nothing here imports the analysis pipeline.  The names are imported on first use.
 
@@ -40,12 +43,14 @@ _EXPORTS = {
     "campaign_docs": ("synthetic.demo_scenes", "campaign_docs"),
     "TRUE_CLOSURE": ("synthetic.demo_scenes", "TRUE_CLOSURE"),
     "DEFAULT_SLICE": ("synthetic.demo_scenes", "DEFAULT_SLICE"),
+    "BacklitRender": ("synthetic.backlit", "BacklitRender"),
+    "render_backlit": ("synthetic.backlit", "render_backlit"),
 }
 
 __all__ = sorted(_EXPORTS)
 
 PUBLIC_MODULES = ("synthetic.movie", "synthetic.render", "synthetic.slice_movie", "synthetic.drum_movie",
-                  "synthetic.independent", "synthetic.demo_scenes", "synthetic.spots")
+                  "synthetic.independent", "synthetic.demo_scenes", "synthetic.spots", "synthetic.backlit")
 """The modules whose docstring examples the tests run."""
 
 

@@ -14,7 +14,7 @@ def register(sub, common) -> None:
     p.add_argument("--out", default="bench_out", metavar="DIR",
                    help="folder for bench.csv, bench.png, bench.txt (default bench_out)")
     p.add_argument("--only", nargs="+", metavar="STAGE",
-                   help="run only these benchmarks: slice, drum, solver, end-to-end, memory")
+                   help="run only these benchmarks: slice, locate, drum, solver, end-to-end, memory, coverage")
     p.set_defaults(func=main)
 
 

@@ -32,11 +32,17 @@ def register(sub, common) -> None:
     p.set_defaults(func=main)
 
 
-def row(name, true, got, ci):
-    return f"{name:<22}{true:>10.3f}{got:>12.3f}{ci:>10.3f}{got - true:>+10.3f}"
+def row(name: str, true: float, got: float, ci: float, sys: float | None = None) -> str:
+    """One line of a recovered-against-true table: the error is judged against ci95 + sys (the
+    statistical and the systematic error together; ci95 alone when no systematic is known)."""
+    err = got - true
+    within = abs(err) <= ci + (sys or 0.0)
+    sys_text = f"{sys:>10.3f}" if sys is not None else f"{'-':>10}"
+    return f"{name:<22}{true:>10.3f}{got:>12.3f}{ci:>10.3f}{sys_text}{err:>+10.3f}  {'ok' if within else 'OUTSIDE'}"
 
 
-HEADER = f"{'parameter':<22}{'true':>10}{'recovered':>12}{'95 % CI':>10}{'error':>10}"
+HEADER = (f"{'parameter':<22}{'true':>10}{'recovered':>12}{'95 % CI':>10}{'sys':>10}{'error':>10}  "
+          "|error| <= CI + sys")
 
 
 def demo_slice(out: Path, frames: int, force: bool, progress: bool) -> Path:
@@ -60,12 +66,12 @@ def demo_slice(out: Path, frames: int, force: bool, progress: bool) -> Path:
             truth = (t["profile/z_mm"][:], t["profile/vx_mm_per_s"][:])
         fig = velocity_profile_figure(out / "velocity_profile.png", p["z_mm"][:], p["vx_mm_per_s"][:],
                                       p["vx_mm_per_s_ci99"][:], fit=fit, truth=truth,
-                                      title="drumflow demo: synthetic slice, 1 kHz")
+                                      title="drumflow demo: synthetic slice, 1 kHz", z_mean_mm=p["z_mean_mm"][:])
         r = doc["render"]
         print("1. elementary slice")
         print(HEADER)
         for name in ("theta_deg", "gamma_dot_per_s", "R_mm", "lambda_creep_mm"):
-            print(row(name, r[name], s[name], s[name + "_ci95"]))
+            print(row(name, r[name], s[name], s[name + "_ci95"], s.get(name + "_sys")))
         print(f"{int(s['n_tracks'])} tracks over {int(s['n_frames'])} frames; steady: {bool(s['steady'])}")
     print(f"results: {h5}\nfigure:  {fig}\nmovie:   {scene_path.parent}\n")
     return h5
@@ -122,7 +128,7 @@ def demo_campaign(out: Path, workers: int, force: bool, progress: bool) -> None:
     print(HEADER)
     for name, true in (("gamma_dot_per_s", TRUE_CLOSURE["gamma_dot_per_s"]), ("p_a_per_s", TRUE_CLOSURE["p_per_s"]),
                        ("mu_fitted_p", TRUE_CLOSURE["mu"]), ("eta_fitted_p_per_m", TRUE_CLOSURE["eta_per_m"])):
-        print(row(name, true, s[name].value, s[name].ci95))
+        print(row(name, true, s[name].value, s[name].ci95, s[name].sys))
     print(f"gamma_dot independent of R and theta: {table.gamma_dot_independent}; best scenario: {table.best}")
     print(f"table: {table_path}")
 

@@ -8,7 +8,9 @@ def register(sub, common) -> None:
     p = sub.add_parser("fit", parents=[common], help="combine slice and drum results into a closure table",
                        description="Combine slice and drum outputs of a campaign: gamma_dot against R and theta, "
                                    "lambda_creep, p for scenarios (a) and (b), F1(theta), F2, mu and eta in both "
-                                   "conventions, each with its 95 % interval. Writes TABLE.h5 and the same table "
+                                   "conventions, each with its 95 % interval and, where the runs estimate one, its "
+                                   "systematic (NAME_sys, combined as correlated between runs). Writes TABLE.h5 "
+                                   "and the same table "
                                    "as .csv and .md files beside it.")
     p.add_argument("outputs", nargs="+", metavar="OUT.h5", help="slice and drum outputs (HDF5)")
     p.add_argument("--out", default="closures.h5", metavar="OUT.h5", help="the closure table (default closures.h5)")

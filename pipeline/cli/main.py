@@ -18,7 +18,7 @@ import threading
 
 from pipeline.errors import USER_ERRORS
 
-COMMANDS = ["run", "locate", "render", "demo", "solve", "porthole", "bench", "batch", "fit", "report"]
+COMMANDS = ["run", "locate", "render", "demo", "solve", "porthole", "bench", "batch", "fit", "report", "inspect"]
 
 log = logging.getLogger("drumflow")
 

@@ -83,6 +83,42 @@ def main(args: argparse.Namespace) -> int:
         print(f"plan for {out} ({scene.scene.kind} scene{', update' if args.update and out.exists() else ''}):")
         print(format_plan(plan(scene, out, args.update and out.exists(), force=args.force)))
         return 0
-    summary = run_scene(scene, out, force=args.force, progress=progress_enabled(args), update=args.update)
+    overlay = scene.scene.kind == "slice" and scene.output.overlay
+    if overlay and not (args.force or args.update):
+        from pipeline.report.overlay import run_overlay_path
+        from pipeline.store.writer import check_target
+
+        check_target(run_overlay_path(out), False)  # refused before any work, as OUT.h5 is
+    from pipeline.slice.slice_stage import NoFlowError
+
+    try:
+        summary = run_scene(scene, out, force=args.force, progress=progress_enabled(args), update=args.update)
+    except NoFlowError as exc:
+        if not overlay:
+            raise
+        # the picture that shows why (what the first frames hold), named in the one line
+        raise NoFlowError(f"{exc}; look at {write_overlay(scene, out)}") from None
     print(summary)
+    if overlay:
+        log.info(f"overlay {write_overlay(scene, out)}")
     return 0
+
+
+def write_overlay(scene, out: Path) -> Path:
+    """``OUT.overlay.png``: frame 0 with the output's detections and first window of tracks
+    (:func:`pipeline.report.overlay.write_run_overlay`); frame 0 is located anew only when the
+    output stores no features."""
+    from pipeline.frames import open_frames
+    from pipeline.report.overlay import write_run_overlay
+    from pipeline.slice.slice_stage import locate_image, slice_settings
+
+    frame = open_frames(scene.frames_path)[0]
+    settings = slice_settings(scene)
+    features = None
+    if not scene.output.features:
+        import pandas as pd
+
+        f = locate_image(frame, settings.binarise, settings.locate)
+        features = pd.DataFrame({"x_px": f.x_px, "y_px": f.y_px, "area_px": f.area_px})
+    return write_run_overlay(out, frame, window=settings.link.window, force=True, features=features,
+                             radius_px=settings.locate.size_px / 2)

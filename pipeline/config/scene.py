@@ -7,6 +7,7 @@ A scene is a TOML file of tables, each a frozen dataclass below.  ``[scene]``, `
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 from pathlib import Path
 
 from pipeline.config.schema import ConfigText, apply_overrides, check_tables, opt, read_toml, section
@@ -43,17 +44,20 @@ class BinariseSection:
     method: str = opt("auto", doc="auto (Otsu lowered to keep dim beads), otsu, fixed or adaptive",
                       choices=("auto", "otsu", "fixed", "adaptive"))
     threshold: float | None = opt(None, doc="grey level for method = fixed (after background removal)", min=0, max=1e6)
-    invert: bool = opt(False, doc="dark particles on a bright background")
+    invert: bool | Literal["auto"] = opt(False, doc="dark particles on a bright background; \"auto\": decided "
+                                                    "from the first frames")
     background_px: int = opt(0, doc="size of the background (top-hat) filter; 0 = 3 x the blob size", min=0, max=1024)
     block_px: int = opt(0, doc="adaptive method: neighbourhood size (odd); 0 = 4 x the blob size", min=0, max=2048)
 
 
 @dataclass(frozen=True, kw_only=True)
 class LocateSection:
-    method: str = opt("auto", doc="centroid estimator: auto (gaussian below 8 px, disc from 8 px), binary, grey, "
-                                  "gaussian, disc or trackpy",
-                      choices=("auto", "binary", "grey", "gaussian", "disc", "trackpy"))
-    size_px: float = opt(5.0, doc="typical blob (highlight, particle) diameter (px)", gt=0, max=300)
+    method: str = opt("auto", doc="centroid estimator: auto (gaussian below 8 px, disc from 8 px, dense from 15 px; "
+                                  "with size_px = \"auto\" the guessed one), binary, grey, gaussian, disc, dense "
+                                  "(touching discs) or trackpy",
+                      choices=("auto", "binary", "grey", "gaussian", "disc", "dense", "trackpy"))
+    size_px: float | Literal["auto"] = opt(5.0, doc="typical blob (highlight, particle) diameter (px); \"auto\": "
+                                                    "from the first frames", gt=0, max=300)
     min_area_px: int = opt(0, doc="smallest blob kept (px); 0 = size_px^2 / 10, at least 2", min=0, max=10**8)
     max_area_px: int = opt(0, doc="largest blob kept (px); 0 = 4 size_px^2 (not applied by disc)", min=0, max=10**8)
     noise_px: float = opt(1.0, doc="disc: width (sigma) of the Gaussian noise filter of the band-pass (px); 0 = none",
@@ -70,6 +74,33 @@ class TrackSection:
     search_px: float = opt(0.0, doc="largest displacement per frame (px); 0 = d/2 (the paper's f_s d/2)", min=0,
                            max=1e4)
     tolerance_px: float = opt(0.0, doc="largest distance from the predicted position (px); 0 = d/6", min=0, max=1e4)
+    predict: str = opt("auto", doc="where a bead's first step is searched: previous (around the bead, the paper's), "
+                                   "field (around bead + the window's displacement field, for beads moving more than "
+                                   "half a spacing per frame; search_px is then the field's uncertainty), off (= previous), "
+                                   "auto (previous if it links the first window well, else the one linking more)",
+                       choices=("auto", "off", "previous", "field"))
+    field_tile_px: int = opt(64, doc="tile of the displacement field (px); measures up to half of it per frame",
+                             min=8, max=4096)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PrepareSection:
+    """Frame preparation for real footage (pipeline.slice.prepare); every step off by default."""
+    roi: str | dict | None = opt(None, doc="region of interest: a mask file (image, non-zero = inside; .mat; .npy), "
+                                           "{polygon_px = [[x, y], ...]} or {circle_px = [cx, cy, r]}")
+    background: str = opt("none", doc="none, or median: subtract the per-pixel median of background_frames frames",
+                          choices=("none", "median"))
+    background_frames: int = opt(50, doc="frames spread over the movie for the background, gain reference and dead pixels",
+                                 min=3, max=100_000)
+    flat_field_px: float = opt(0.0, doc="> 0: divide by the low-pass (sigma, px) of the median frame (uneven lighting)",
+                               min=0, max=1e5)
+    gain: str = opt("none", doc="none, or per_frame: divide each frame by its median / the reference median (flicker)",
+                    choices=("none", "per_frame"))
+    dead_pixels: str | list | None = opt(None, doc="\"auto\" (pixels stuck over the background frames) or a list of "
+                                                   "[x, y] pixels, replaced by their neighbours' median")
+    timestamps: str | None = opt(None, doc="frame times for uneven intervals: a file (one time in s per line, or "
+                                           "frame, time) or \"camera\" (the camera file's own); track velocities are "
+                                           "fitted against them")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -84,6 +115,8 @@ class ProfileSection:
 class OutputSection:
     features: bool = opt(True, doc="store every located bead in /features")
     tracks: bool = opt(True, doc="store every track point in /tracks")
+    overlay: bool = opt(True, doc="drumflow run of a slice scene: write OUT.overlay.png beside OUT.h5, frame 0 with "
+                                  "its detections and the tracks of the first window, to check by eye")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -109,7 +142,7 @@ class ClosureSection:
     slice: str | None = opt(None, doc="a slice result (HDF5) giving gamma_dot")
     gamma_dot_per_s: float | None = opt(None, doc="the shear rate, if no slice result is given", gt=0, max=1e6)
     slope_tol_deg: float = opt(1.5, doc="slope tolerance of the constant-slope range L_Omega (deg)", gt=0, max=90)
-    bin_deg: float = opt(1.0, doc="slope bins of the F1/F2 fit (deg)", gt=0, max=90)
+    bin_deg: float = opt(1.0, doc="target width of the F1/F2 fit's slope bins, chosen from the data (deg)", gt=0, max=90)
     n_boot: int = opt(1000, doc="bootstrap resamples of the closure intervals", min=10, max=10**6)
     seed: int = opt(0, doc="bootstrap seed", min=0, max=2**63 - 1)
 
@@ -136,7 +169,7 @@ def scene_views(scene: "Scene") -> list[ViewSection]:
 TABLES = {
     "scene": SceneSection, "beads": BeadsSection, "drum": DrumSection, "binarise": BinariseSection,
     "locate": LocateSection, "track": TrackSection, "profile": ProfileSection, "output": OutputSection,
-    "interfaces": InterfacesSection, "closure": ClosureSection,
+    "interfaces": InterfacesSection, "closure": ClosureSection, "prepare": PrepareSection,
 }
 REQUIRED = {"scene", "beads"}
 EXTRA_TABLES: set[str] = {"truth", "render", "views"}  # read by other stages / the renderer
@@ -156,6 +189,7 @@ class Scene(ConfigText):
     output: OutputSection
     interfaces: InterfacesSection
     closure: ClosureSection
+    prepare: PrepareSection
     doc: dict = field(repr=False)
     base: Path = Path(".")
     source: str = ""

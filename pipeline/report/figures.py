@@ -77,7 +77,7 @@ def creep_model(z_mm, fit: dict) -> np.ndarray:
 
 def draw_velocity_profile(ax, z_mm, vx, ci99, *, fit: dict | None = None,
                           truth: tuple[np.ndarray, np.ndarray] | None = None,
-                          creep_floor_mm_per_s: float | None = None):
+                          creep_floor_mm_per_s: float | None = None, z_mean_mm: np.ndarray | None = None):
     """Draw fig. 4 into ``ax``: v_x(z) with its 99 % interval, the fit, and a semi-log inset of the creep.
 
     Parameters
@@ -90,12 +90,20 @@ def draw_velocity_profile(ax, z_mm, vx, ci99, *, fit: dict | None = None,
         The model a synthetic movie was rendered from.
     creep_floor_mm_per_s : float, optional
         The movie's velocity measurement floor, drawn in the inset (creep below it is noise).
+    z_mean_mm : (n,) array, optional
+        The mean height of the track windows in each layer (``/slice/profile/z_mean_mm``, mm).
+        A layer's mean v_x is the velocity at that height, not at the layer's centre (the beads
+        are not spread evenly over a layer one d wide), so the points are drawn there; layers
+        without one fall back to their centre.
 
     Returns
     -------
     The inset Axes.
     """
     z, v, ci = (np.asarray(a, float) for a in (z_mm, vx, ci99))
+    if z_mean_mm is not None:
+        zm = np.asarray(z_mean_mm, float)
+        z = np.where(np.isfinite(zm), zm, z)
     ok = np.isfinite(v) & np.isfinite(z)
     ax.errorbar(v[ok], z[ok], xerr=np.where(np.isfinite(ci[ok]), ci[ok], 0.0), fmt="o", ms=4, capsize=2,
                 label="measured (99 % interval)")
@@ -129,25 +137,28 @@ def draw_velocity_profile(ax, z_mm, vx, ci99, *, fit: dict | None = None,
 
 def velocity_profile_plot(z_mm, vx, ci99, *, fit: dict | None = None,
                           truth: tuple[np.ndarray, np.ndarray] | None = None, title: str = "",
-                          creep_floor_mm_per_s: float | None = None):
+                          creep_floor_mm_per_s: float | None = None, z_mean_mm: np.ndarray | None = None):
     """The fig. 4 velocity profile as a Figure (see :func:`draw_velocity_profile` for the arguments)."""
     fig, (ax,) = new_figure()
-    draw_velocity_profile(ax, z_mm, vx, ci99, fit=fit, truth=truth, creep_floor_mm_per_s=creep_floor_mm_per_s)
+    draw_velocity_profile(ax, z_mm, vx, ci99, fit=fit, truth=truth, creep_floor_mm_per_s=creep_floor_mm_per_s,
+                          z_mean_mm=z_mean_mm)
     ax.set_title(title or "Velocity profile across the layer")
     return fig
 
 
 def velocity_profile_figure(path: str | Path, z_mm, vx, ci99, *, fit: dict | None = None,
-                            truth: tuple[np.ndarray, np.ndarray] | None = None, title: str = "") -> Path:
+                            truth: tuple[np.ndarray, np.ndarray] | None = None, title: str = "",
+                            z_mean_mm: np.ndarray | None = None) -> Path:
     """v_x(z) with its 99 % interval, the fitted line and creep, and a semi-log inset of the creep (fig. 4).
 
-    ``fit`` has gamma_dot_per_s, R_mm, v_creep_mm_per_s, lambda_creep_mm; ``truth`` is (z_mm, vx) of the model.
+    ``fit`` has gamma_dot_per_s, R_mm, v_creep_mm_per_s, lambda_creep_mm; ``truth`` is (z_mm, vx) of the model;
+    ``z_mean_mm`` the layers' mean track heights, where the points are drawn (see :func:`draw_velocity_profile`).
     Writes ``path`` (format from its suffix) and returns it.
     """
     from matplotlib import rc_context
 
     with rc_context({"text.parse_math": False}):  # a title is drawn as written: "$" is no mathtext
-        fig = velocity_profile_plot(z_mm, vx, ci99, fit=fit, truth=truth, title=title)
+        fig = velocity_profile_plot(z_mm, vx, ci99, fit=fit, truth=truth, title=title, z_mean_mm=z_mean_mm)
         path = Path(path)
         fig.savefig(path)
     return path

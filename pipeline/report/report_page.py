@@ -14,9 +14,9 @@ fig4_density_RUN       rho and rho_view against z; the fluctuations sigma_vx(z) 
 fig5_collapse          v_x(z) at several Omega, and against z + R (interface at 0)    >= 2 slices
 fig8_profiles_RUN      H(X), S(X) in the drum's outline; R(x); theta(x), L_Omega      a drum run
 fig9_RUN               <v> = q/R against gamma_dot R/2 on L_Omega; R_th (a), (b)      a drum run
-                       against R_exp
+                       against R_exp                                                  with gamma_dot
 fig10_force            F/(rho gamma_dot R) against R per Omega with F1 - F2 R^2;      drum runs
-                       F_B.fr/rho against R with eq. 16 (eta law)
+                       F_B.fr/rho against R with eq. 16 (eta law)                     with gamma_dot
 fig11_porthole         rho_real against rho_view and k(rho_real) (appendix A)         a porthole
                                                                                      output, or
                                                                                      slices
@@ -177,8 +177,9 @@ def text(value) -> str:
     return value.decode("utf-8", errors="replace") if isinstance(value, bytes) else str(value)
 
 
-def fmt(value, ci=None, digits: int = 4) -> str:
-    """``value +- ci`` with ``digits`` significant figures ('-' for a missing value)."""
+def fmt(value, ci=None, digits: int = 4, sys=None) -> str:
+    """``value +- ci`` with ``digits`` significant figures ('-' for a missing value), and
+    `` (stat) +- sys (sys)`` after it when a systematic estimate ``sys`` is given."""
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "-"
     if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
@@ -188,6 +189,8 @@ def fmt(value, ci=None, digits: int = 4) -> str:
     s = f"{value:.{digits}g}"
     if ci is not None and isinstance(ci, (int, float)) and math.isfinite(ci):
         s += f" ± {ci:.2g}"
+        if sys is not None and isinstance(sys, (int, float)) and math.isfinite(sys):
+            s += f" (stat) ± {sys:.2g} (sys)"
     return s
 
 
@@ -263,7 +266,8 @@ def velocity_figure(run: Run) -> "Figure":
     p = s.profile
     fig, (ax,) = new_figure(width=6.0)
     draw_velocity_profile(ax, p.z_mm, p.vx_mm_per_s, p.vx_mm_per_s_ci99, fit=slice_fit(s),
-                          creep_floor_mm_per_s=s.creep_floor_mm_per_s)
+                          creep_floor_mm_per_s=s.creep_floor_mm_per_s,
+                          z_mean_mm=p.z_mean_mm if "z_mean_mm" in p else None)
     ax.set_title(f"fig. 4 - velocity profile, {run.title}\ntheta = {s.theta_deg:.1f} deg, "
                  f"{s.n_tracks} tracks over {s.n_frames} frames", fontsize=9)
     return fig
@@ -730,6 +734,13 @@ def spacetime_figure(run: Run) -> "Figure":
 # what to draw
 
 
+def has_gamma_dot(run: Run) -> bool:
+    """Whether a drum run's closures were fitted with a shear rate (figs. 9 and 10 need one; a drum
+    scene may run without, and then has p only)."""
+    cl = run.results.closures
+    return cl is not None and cl.gamma_dot_per_s is not None and math.isfinite(float(cl.gamma_dot_per_s))
+
+
 def plan_figures(runs: list[Run]) -> list[FigureSpec]:
     """Every figure the inputs allow, in the report's order."""
     specs: list[FigureSpec] = []
@@ -751,11 +762,11 @@ def plan_figures(runs: list[Run]) -> list[FigureSpec]:
                                 f"Fig. 8 - {run.title}: H(X) and S(X) in the drum's outline (dashed), R(x) and "
                                 "theta(x), with the constant-slope range L_Omega shaded.",
                                 partial(drum_profiles_figure, run)))
-        if run.results.closures is not None:
+        if has_gamma_dot(run):
             specs.append(FigureSpec(f"fig9_{run.label}",
                                     f"Fig. 9 - {run.title}: <v> = q/R against gamma_dot R/2 on L_Omega; R_th for "
                                     "scenarios (a) and (b) against R_exp.", partial(drum_velocity_figure, run)))
-    with_force = [r for r in drums if r.results.closures is not None and r.results.closures.profile is not None
+    with_force = [r for r in drums if has_gamma_dot(r) and r.results.closures.profile is not None
                   and "F_per_rho_mm2_per_s2" in r.results.closures.profile]
     if with_force:
         specs.append(FigureSpec("fig10_force", "Fig. 10 - F/(rho gamma_dot R) against R on L_Omega with the fitted "
@@ -828,12 +839,14 @@ def closure_table_html(run: Run) -> str:
     cl = run.results.closures
     fits = cl.fitted()
     names = [k for k in TABLE_SCALARS if k in fits] + [k for k in fits if k not in TABLE_SCALARS]
-    rows = [[k, fmt(fits[k][0]), fmt(fits[k][1], digits=2), units_of(k), fmt(cl.attrs.get(k + "_n_runs"))]
-            for k in names]
+    rows = [[k, fmt(fits[k][0]), fmt(fits[k][1], digits=2), fmt(cl.attrs.get(k + "_sys"), digits=2), units_of(k),
+             fmt(cl.attrs.get(k + "_n_runs"))] for k in names]
     parts = [f"<h3>Closure table {html.escape(run.label)}</h3>",
              f"<p>best flux scenario: <b>{html.escape(text(cl.best))}</b>; gamma_dot independent of R and theta: "
              f"<b>{html.escape(text(cl.attrs.get('gamma_dot_independent', 'undetermined')))}</b>.</p>",
-             html_table(["closure", "value", "95 % half-width", "units", "runs"], rows)]
+             html_table(["closure", "value", "95 % half-width", "systematic", "units", "runs"], rows,
+                        "combined over the runs; the systematic is the runs' NAME_sys weighted as the values, "
+                        "since it is correlated between runs (docs/uncertainties.md)")]
     if cl.F1F2 is not None and len(cl.F1F2):
         f = cl.F1F2
         parts.append(html_table(["Omega (rpm)", "theta (deg)", "F1 (mm/s)", "F2 (1/(mm s))"],
@@ -844,8 +857,8 @@ def closure_table_html(run: Run) -> str:
     cols = [c for c in ("path", "kind", "omega_rpm", "theta_deg", "R_mm", "gamma_dot_per_s", "lambda_creep_mm",
                         "p_a_per_s", "p_b_per_s", "mu", "eta_per_m", "best", "theta_centre_deg", "R_centre_mm")
             if c in t]
-    rows = [[fmt(row[c], row.get(c + "_ci95")) if c not in ("path", "kind", "best") else text(row[c]) for c in cols]
-            for _, row in t.iterrows()]
+    rows = [[fmt(row[c], row.get(c + "_ci95"), sys=row.get(c + "_sys")) if c not in ("path", "kind", "best")
+             else text(row[c]) for c in cols] for _, row in t.iterrows()]
     parts.append(html_table([f"{c} ({units_of(c)})" if units_of(c) != "1" else c for c in cols], rows,
                             "the runs combined"))
     return "\n".join(parts)
@@ -862,12 +875,14 @@ def slices_html(slices: list[Run]) -> str:
     for run in sorted(slices, key=omega_key):
         s = run.results.slice
         a = s.attrs
-        rows.append([run.label, fmt(run.omega_rpm)] + [fmt(a.get(k), a.get(k + "_ci95")) for k, _ in SLICE_COLUMNS]
+        rows.append([run.label, fmt(run.omega_rpm)] + [fmt(a.get(k), a.get(k + "_ci95"), sys=a.get(k + "_sys"))
+                                                       for k, _ in SLICE_COLUMNS]
                     + [s.n_tracks, s.n_frames, "yes" if s.steady else "no", text(s.porthole_factor),
                        fmt(s.creep_floor_mm_per_s, digits=2)])
     header = (["run", "Omega (rpm)"] + [h for _, h in SLICE_COLUMNS]
               + ["tracks", "frames", "steady", "porthole k", "creep floor (mm/s)"])
-    return html_table(header, rows, "fitted parameters of each slice, with 95 % half-widths")
+    return html_table(header, rows, "fitted parameters of each slice, with 95 % half-widths "
+                      "and, where estimated, the systematic (docs/uncertainties.md)")
 
 
 def drums_html(drums: list[Run]) -> str:
@@ -875,12 +890,25 @@ def drums_html(drums: list[Run]) -> str:
     for run in sorted(drums, key=omega_key):
         cl = run.results.closures
         a = cl.attrs if cl is not None else {}
-        rows.append([run.label, fmt(run.omega_rpm)] + [fmt(a.get(k), a.get(k + "_ci95")) for k, _ in DRUM_COLUMNS]
+        rows.append([run.label, fmt(run.omega_rpm)] + [fmt(a.get(k), a.get(k + "_ci95"), sys=a.get(k + "_sys"))
+                                                       for k, _ in DRUM_COLUMNS]
                     + [fmt(a.get("rms_a_mm"), digits=3), fmt(a.get("rms_b_mm"), digits=3), text(a.get("best", "-")),
                        fmt(a.get("L_omega_theta_deg"), digits=3), fmt(a.get("gamma_dot_per_s"), digits=4)])
     header = (["run", "Omega (rpm)"] + [h for _, h in DRUM_COLUMNS]
               + ["rms (a) (mm)", "rms (b) (mm)", "best", "theta on L_Omega (deg)", "gamma_dot used (1/s)"])
-    return html_table(header, rows, "closure fits of each drum run, with 95 % half-widths")
+    table = html_table(header, rows, "closure fits of each drum run, with 95 % half-widths "
+                       "and, where estimated, the systematic (docs/uncertainties.md)")
+    notes = [f"<p>{html.escape(run.label)}: {html.escape(needs_gamma_dot_line(run))}</p>"
+             for run in sorted(drums, key=omega_key) if not has_gamma_dot(run)]
+    return "\n".join([table] + notes)
+
+
+def needs_gamma_dot_line(run: Run) -> str:
+    """One line saying what a drum run without a shear rate lacks, and that figs. 9 and 10 are not drawn."""
+    cl = run.results.closures
+    why = text(cl.attrs.get("needs_gamma_dot", "")) if cl is not None else ""
+    why = why or "mu, eta, F/rho and F1/F2 (eqs. 14-17) need the shear rate gamma_dot"
+    return f"{why.rstrip('.')}; figs. 9 and 10 need it too and are not drawn."
 
 
 COMPARISON_ORDER = ("omega_rpm", "theta_centre_measured_deg", "theta_centre_predicted_deg", "R_centre_measured_mm",

@@ -76,7 +76,8 @@ def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previo
     import h5py
 
     from pipeline.store.writer import ColumnWriter
-    from pipeline.slice.slice_stage import analyse_slice, analyse_tracking, read_tracking, slice_settings, write_slice, write_tracking
+    from pipeline.slice.slice_stage import (NoFlowError, analyse_slice, analyse_tracking, read_tracking, slice_settings,
+                                            write_slice, write_tracking)
 
     settings = run_settings(slice_settings(scene), locate_threads)
     actions = {s.stage: s.action for s in steps or []}
@@ -90,7 +91,11 @@ def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previo
                 if wanted:
                     old.copy(old[name], f, name)
                     groups.append(name)
-        res = analyse_tracking(tracking, settings)
+        try:
+            res = analyse_tracking(tracking, settings)
+        except NoFlowError as exc:
+            exc.stored_groups = tuple(groups)
+            raise
     else:
         source = frames.source if frames is not None else open_frames(scene.frames_path)
         if len(source) < settings.link.min_length:
@@ -113,9 +118,15 @@ def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previo
         from pipeline.slice.slice_stage import needed_frames
 
         wanted = needed_frames(len(source), settings)
-        res = analyse_slice(frame_stream(frames if frames is not None else source, progress, "slice",
-                                         None if wanted.all() else wanted),
-                            source.shape, settings, fsink, tsink, frame_name=source.name)
+        try:
+            res = analyse_slice(frame_stream(frames if frames is not None else source, progress, "slice",
+                                             None if wanted.all() else wanted),
+                                source.shape, settings, fsink, tsink, frame_name=source.name)
+        except NoFlowError as exc:  # the features and tracks found are still stored
+            for writer in writers:
+                writer.flush()
+            exc.stored_groups = tuple(groups)
+            raise
         for writer in writers:
             writer.flush()
             digests.update(writer.digests())
@@ -123,16 +134,43 @@ def run_slice(scene: Scene, f, progress: bool, steps: list | None = None, previo
     groups += write_slice(f, res, settings)
     write_tracking(f, res.tracking)
     o, fit = res.orientation, res.fit
+    write_slice_systematics(f["slice"], fit)
     summary = (f"theta = {o.theta_deg:.2f} +- {o.theta_deg_ci95:.2f} deg (flow_direction {o.flow_direction:+d})\n"
-               f"gamma_dot = {fit.gamma_dot_per_s:.2f} +- {fit.gamma_dot_per_s_ci95:.2f} 1/s\n"
-               f"R = {fit.R_mm:.2f} +- {fit.R_mm_ci95:.2f} mm\n"
-               f"lambda_creep = {fit.lambda_creep_mm:.2f} +- {fit.lambda_creep_mm_ci95:.2f} mm "
+               f"gamma_dot = {stat_sys(fit, 'gamma_dot_per_s')} 1/s\n"
+               f"R = {stat_sys(fit, 'R_mm')} mm\n"
+               f"lambda_creep = {stat_sys(fit, 'lambda_creep_mm')} mm "
                f"(creep floor {fit.creep_floor_mm_per_s:.3f} mm/s)\n"
-               f"{res.n_tracks} tracks over {res.n_frames} frames, {res.n_frames / wall:.0f} frames/s")
+               f"{res.n_tracks} tracks over {res.n_frames} frames, {res.n_frames / wall:.0f} frames/s; "
+               f"links {res.tracking.link_predict}, {res.tracking.ambiguous_fraction:.1%} of candidates ambiguous")
     if not res.steady:
         log.warning(f"warning: the profiles of the two halves of the movie disagree (chi-square p = {res.steady_p:.2g}): "
                     "the flow may not be steady")
     return groups, res.timing, summary, digests
+
+
+def stat_sys(fit, name: str, digits: int = 2) -> str:
+    """``"value +- ci95 (stat) +- sys (sys)"`` of a fitted scalar of ``fit`` (NAME, NAME_ci95, NAME_sys)."""
+    from pipeline.store.results import with_sys
+
+    return with_sys(getattr(fit, name), getattr(fit, name + "_ci95"), getattr(fit, name + "_sys", None), digits)
+
+
+def write_slice_systematics(group, fit) -> None:
+    """Write NAME_sys beside NAME and NAME_ci95 for every fitted slice scalar that has one."""
+    from pipeline.store.writer import write_fitted
+
+    for name, sys_value in fit.systematics().items():
+        write_fitted(group, name, getattr(fit, name), getattr(fit, name + "_ci95"), sys_value)
+
+
+def write_closure_systematics(group, closures) -> None:
+    """Write NAME_sys beside NAME and NAME_ci95 for the drum's closure scalars that have one
+    (:meth:`closures.fitting.DrumClosures.systematics`)."""
+    from pipeline.store.writer import write_fitted
+
+    for name, sys_value in closures.systematics().items():
+        if name in group.attrs and name + "_ci95" in group.attrs:
+            write_fitted(group, name, group.attrs[name], group.attrs[name + "_ci95"], sys_value)
 
 
 def write_stages(f, steps: list, timing: dict, digests: dict[str, str] | None = None) -> None:
@@ -247,12 +285,20 @@ def analyse_into(scene: Scene, f, *, progress: bool = False, steps: list | None 
     scene, fps_source = resolve_fps(scene, source)
     steps = steps if steps is not None else plan(scene, Path("/nonexistent"), update=False)
     if scene.scene.kind == "slice":
-        groups, timing, summary, digests = run_slice(scene, f, progress, steps, previous, frames, locate_threads)
+        from pipeline.slice.slice_stage import NoFlowError
+
+        try:
+            groups, timing, summary, digests = run_slice(scene, f, progress, steps, previous, frames, locate_threads)
+        except NoFlowError as exc:
+            write_no_fit(f, scene, fps_source, source, exc)
+            raise
+        f.attrs["fit_status"] = "ok"
     else:
         from pipeline.drum.drum_stage import analyse_drum, write_drum
 
         result = analyse_drum(scene, progress=progress, frames=frames)
         groups = write_drum(f, result)
+        write_closure_systematics(f["closures"], result.closures)
         timing = dict(result.timing)
         digests = {}
         summary = result.summary() if hasattr(result, "summary") else "drum scene analysed"
@@ -268,6 +314,24 @@ def analyse_into(scene: Scene, f, *, progress: bool = False, steps: list | None 
     write_root_attrs(f, config_text=scene.text, config_hash=scene.hash, source=str(scene.frames_path),
                      products=groups)
     return summary
+
+
+FIT_NOT_POSSIBLE = "not possible"
+"""The root attr ``fit_status`` of a slice output stored without a fit (``"ok"`` with one)."""
+
+
+def write_no_fit(f, scene: Scene, fps_source: str, source, exc: Exception) -> None:
+    """Finish an output whose slice fit was not possible: the frames info and root attrs, with
+    ``fit_status`` = :data:`FIT_NOT_POSSIBLE` and ``fit_problem`` the one-line reason; its
+    products are the groups already written (features, tracks)."""
+    from pipeline.store.writer import write_root_attrs
+
+    groups = list(getattr(exc, "stored_groups", ()))
+    write_frames_info(f, scene, fps_source, source)
+    write_root_attrs(f, config_text=scene.text, config_hash=scene.hash, source=str(scene.frames_path),
+                     products=groups + ["frames"])
+    f.attrs["fit_status"] = FIT_NOT_POSSIBLE
+    f.attrs["fit_problem"] = str(exc)
 
 
 def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: bool = False,
@@ -289,6 +353,10 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
     InputError
         ``out`` exists (without ``force`` or ``update``), is not an output of this scene (with
         ``update``), or a stage to recompute lacks its frames.
+    pipeline.slice.slice_stage.NoFlowError
+        A slice scene without a flowing layer to fit (too few tracks, no drift, no velocity
+        gradient): ``out`` is still written, with the features and tracks found and root attr
+        ``fit_status`` = ``"not possible"``; the message is one line with the numbers.
     """
     import os
 
@@ -320,12 +388,23 @@ def run_scene(scene: Scene, out: str | Path, *, force: bool = False, progress: b
                                  f"{scene.frames_path} are not there")
             if track:
                 frames = early_frames(scene)
+        from pipeline.slice.slice_stage import NoFlowError
+
+        no_fit = None
         with atomic_h5(out, force, replaces=replaces) as f:
-            summary = analyse_into(scene, f, progress=progress, steps=steps, previous=out if update else None,
-                                   frames=frames, locate_threads=LOCATE_THREADS)
+            try:
+                summary = analyse_into(scene, f, progress=progress, steps=steps, previous=out if update else None,
+                                       frames=frames, locate_threads=LOCATE_THREADS)
+            except NoFlowError as exc:  # published without a fit, then reported
+                no_fit = exc
     finally:
         if frames is not None:
             frames.close()
+    if no_fit is not None:
+        kept = [f"/{g}" for g in no_fit.stored_groups] or ["no features or tracks"]
+        error = NoFlowError(f"{no_fit}; {out} written with {' and '.join(kept)}, fit_status '{FIT_NOT_POSSIBLE}'")
+        error.stored_groups = no_fit.stored_groups
+        raise error
     reused = [s.stage for s in steps if s.action == "reuse"]
     return summary + (f"\nreused: {', '.join(reused)}" if reused else "") + f"\nwritten {out}"
 

@@ -15,6 +15,11 @@ If the drum's rotation and axis are known, the bed's rigid-rotation velocity is 
 tracks below the interface before the creep fit, so the creep is measured in the drum's frame (the
 layer's velocities stay lab-frame, as the paper measures them).  Intervals are 95 % (t quantiles,
 delta method for R).
+
+Each scalar also gets ``NAME_sys``, an estimate of its systematic error (:func:`systematics`): the
+largest change of the scalar when an analysis choice the model leaves open is made the other
+reasonable way (the layer fit's lower cut, the creep's top layer), and for R the free surface's
+placement.  It is quoted beside the 95 % interval, not folded into it.
 """
 from __future__ import annotations
 
@@ -39,10 +44,30 @@ class SliceFit:
     creep_range_mm: tuple[float, float]
     layer_range_mm: tuple[float, float]
     n_layer_tracks: int
+    gamma_dot_per_s_sys: float = 0.0
+    R_mm_sys: float = 0.0
+    lambda_creep_mm_sys: float = 0.0
+    v_creep_mm_per_s_sys: float = 0.0
+
+    def systematics(self) -> dict[str, float]:
+        """``NAME -> NAME_sys`` for the four fitted scalars (their units)."""
+        return {n: float(getattr(self, n + "_sys")) for n in SYS_SCALARS}
+
+
+SYS_SCALARS = ("gamma_dot_per_s", "R_mm", "lambda_creep_mm", "v_creep_mm_per_s")
+
+SURFACE_SYS_D = 0.1
+"""The free surface's placement systematic, in bead diameters: R is measured from the free
+surface, so an error of its height is an error of R one for one.  On movies of
+:mod:`synthetic.independent` the surface found from the density of detected centres sits
+0.02-0.13 d above the true one (0.07-0.39 mm at d = 3 mm, mean ~0.06 d), as does R above its
+truth; 0.1 d covers most of them."""
 
 
 def line_fit(z: np.ndarray, v: np.ndarray) -> tuple[float, float, np.ndarray, int]:
     """Least squares v = b z + a; returns (b, a, covariance of (b, a), dof)."""
+    if len(z) < 2 or np.ptp(z) <= 0:  # two points fix a line: first_interface fits two layer means of a thin layer
+        raise ValueError(f"a straight line needs at least 2 tracks at different heights, got {len(z)}")
     A = np.stack([z, np.ones_like(z)], 1)
     coef, res, rank, _ = np.linalg.lstsq(A, v, rcond=None)
     dof = max(len(z) - 2, 1)
@@ -89,7 +114,8 @@ def trimmed_binned_means(z: np.ndarray, v: np.ndarray, edges: np.ndarray, cut: f
     return zm, mean, se, n
 
 
-def creep_fit(z: np.ndarray, v: np.ndarray, R: float, d: float) -> tuple[float, float, np.ndarray, float, tuple[float, float]]:
+def creep_fit(z: np.ndarray, v: np.ndarray, R: float, d: float, top_mm: float = 0.0
+              ) -> tuple[float, float, np.ndarray, float, tuple[float, float]]:
     """Weighted exponential fit v = v_c exp((z + R) / lambda) of the layer means below -R.
 
     The layer means are trimmed by 10 % at each end: a few mm/s of creep sit under track
@@ -97,10 +123,17 @@ def creep_fit(z: np.ndarray, v: np.ndarray, R: float, d: float) -> tuple[float, 
     flowing layer just above the interface, the odd wrong link), and a plain mean of them put
     lambda 20-26 % low on independently rendered movies (trimmed: within 5 %).
 
+    ``top_mm`` lowers the top of the first layer below -R by that much (the layers start at
+    -R - top_mm): :func:`systematics` uses it to see how much the choice of the creep's top matters.
+    v_c stays the value at z = -R.
+
     Returns (v_c, lambda, covariance, floor, (z_lo, z_hi)).
     """
+    if len(z) < 5:
+        raise ValueError(f"{len(z)} tracks below the layer (z < -R = {-R:.3g} mm): too few to fit the creep")
     zmin = z.min()
-    edges = -R - d * np.arange(int(math.ceil((-R - zmin) / d)) + 1)[::-1]
+    top = -R - top_mm
+    edges = top - d * np.arange(max(int(math.ceil((top - zmin) / d)), 0) + 1)[::-1]
     if len(edges) < 3:
         raise ValueError("the view holds too little of the bed below the layer to fit the creep")
     zm, mean, se, n = trimmed_binned_means(z, v, edges)
@@ -141,12 +174,59 @@ def creep_fit(z: np.ndarray, v: np.ndarray, R: float, d: float) -> tuple[float, 
     return float(p[0]), float(p[1]), cov, floor, (float(zz.min() - d / 2), float(zz.max() + d / 2))
 
 
+BLOCKS = 20
+"""Blocks of consecutive frames the layer fit's tracks are grouped in by :func:`block_line_cov`."""
+
+
+def block_line_cov(z: np.ndarray, v: np.ndarray, t_frame: np.ndarray, b: float, a: float,
+                   n_blocks: int = BLOCKS) -> tuple[np.ndarray, float]:
+    """Covariance of the line fit v = b z + a with tracks correlated in time.
+
+    A bead keeps its place, and part of its velocity's deviation, from one track window to the
+    next, so the residuals of tracks close in time are correlated and the textbook covariance
+    (independent tracks) is too small.  The movie's frames are cut into ``n_blocks`` blocks of
+    consecutive frames; the fit's score per block, s_k = sum over its tracks of (z, 1) e (e the
+    residual), is a series in time.  Its variance is taken about each block (the cluster-robust
+    sandwich, bread (sum_k s_k s_k^T) bread) and widened for the correlation between blocks: each
+    component's series is taken as AR(1) with its lag-one correlation r (corrected for the bias of
+    a short series, as in :func:`halves_agree`), whose mean has f(G, r) times the variance of
+    independent blocks (:func:`_mean_variance_factor`).  This is the analytic counterpart of a
+    block bootstrap over time windows, for correlations longer than a block too.
+
+    Returns (2 x 2 covariance of (b, a), the effective number of independent blocks G / f).
+    """
+    t = np.asarray(t_frame, float)
+    span = max(float(t.max() - t.min()), 1.0)
+    block = np.minimum(((t - t.min()) / span * n_blocks).astype(int), n_blocks - 1)
+    A = np.stack([z, np.ones_like(z)], 1)
+    e = v - A @ np.array([b, a])
+    bread = np.linalg.inv(A.T @ A)
+    score = np.stack([np.bincount(block, weights=A[:, j] * e, minlength=n_blocks) for j in range(2)], 1)
+    score = score[np.bincount(block, minlength=n_blocks) > 0]
+    g = len(score)
+    f = np.ones(2)
+    if g >= 6:
+        for j in range(2):
+            s_j = score[:, j] - score[:, j].mean()
+            den = float(s_j @ s_j)
+            r_raw = float(s_j[1:] @ s_j[:-1]) / den if den > 0 else 0.0
+            r = min(max((r_raw * g + 1) / (g - 3), 0.0), 0.95)
+            f[j] = _mean_variance_factor(g, r)
+    scale = np.sqrt(f)
+    meat = (score.T @ score) * np.outer(scale, scale)
+    return bread @ meat @ bread * (g / max(g - 1, 1)), g / float(f.max())
+
+
 def first_interface(z: np.ndarray, v: np.ndarray, d: float) -> float:
     """A first R: where a line through the fast top layers reaches zero."""
     edges = np.arange(z.min(), z.max() + d, d)
     zm, mean, se, n = binned_means(z, v, edges)
     ok = (n >= 5) & np.isfinite(mean)
+    if not ok.any():
+        raise ValueError(f"no flowing layer: no layer one bead ({d:.3g} mm) thick holds 5 tracks")
     vmax = np.nanmax(mean[ok])
+    if not vmax > 0:
+        raise ValueError("no flowing layer: no layer moves along the mean flow direction")
     fast = ok & (mean > 0.3 * vmax)
     if fast.sum() < 2:
         raise ValueError("no flowing layer: fewer than two layers move faster than 30 % of the top speed")
@@ -157,7 +237,7 @@ def first_interface(z: np.ndarray, v: np.ndarray, d: float) -> float:
 
 
 def fit_slice(z: np.ndarray, vx: np.ndarray, d: float, vx_rotation: np.ndarray | None = None,
-              max_iter: int = 20) -> SliceFit:
+              max_iter: int = 20, t_frame: np.ndarray | None = None) -> SliceFit:
     """Fit the layer and the creep from track velocities.
 
     Parameters
@@ -167,9 +247,17 @@ def fit_slice(z: np.ndarray, vx: np.ndarray, d: float, vx_rotation: np.ndarray |
     d : bead diameter (mm)
     vx_rotation : (n,), optional
         The bed's rigid-rotation velocity along x at each track (mm/s), subtracted below the interface.
+    t_frame : (n,), optional
+        The first frame of each track window.  With it the layer's intervals allow for tracks
+        that are correlated in time (:func:`block_line_cov`); without it they are independent.
     """
+    z, vx = np.asarray(z, float), np.asarray(vx, float)
+    if len(z) < 10 or not (np.isfinite(z).all() and np.isfinite(vx).all()):
+        raise ValueError(f"{len(z)} tracks with finite heights and velocities are needed, at least 10")
     R = first_interface(z, vx, d)
     for _ in range(max_iter):
+        if not (math.isfinite(R) and R > 0):
+            raise ValueError(f"no flowing layer: the interface depth R = {R:.3g} mm is not a positive depth")
         layer = z > -R + d / 2
         if layer.sum() < 10:
             raise ValueError("too few tracks in the flowing layer to fit gamma_dot")
@@ -177,19 +265,65 @@ def fit_slice(z: np.ndarray, vx: np.ndarray, d: float, vx_rotation: np.ndarray |
         bed = z < -R
         vb = vx[bed] - (vx_rotation[bed] if vx_rotation is not None else 0.0)
         vc, lam, cov_c, floor, crange = creep_fit(z[bed], vb, R, d)
+        if not g > 0:
+            raise ValueError(f"no flowing layer: the shear rate fitted in the layer is {g:.3g} 1/s, not positive")
         R_new = (a - vc) / g
         converged = abs(R_new - R) < 1e-4
         R = R_new
         if converged:
             break
     tq = stdtrit(dof, 0.975)
+    if t_frame is not None:
+        cov_b, n_eff = block_line_cov(z[layer], vx[layer], np.asarray(t_frame)[layer], g, a)
+        if cov_b[0, 0] > cov_l[0, 0]:
+            cov_l, tq = cov_b, stdtrit(max(n_eff - 1, 2.0), 0.975)
     var_g, var_a, cov_ga = cov_l[0, 0], cov_l[1, 1], cov_l[0, 1]
     var_vc = cov_c[0, 0]
     num = a - vc
     var_R = (var_a + var_vc) / g ** 2 + num ** 2 / g ** 4 * var_g - 2 * num / g ** 3 * cov_ga
+    vb_all = vx - (vx_rotation if vx_rotation is not None else 0.0)
+    sys = systematics(z, vx, vb_all, d, g, a, R, vc, lam)
     return SliceFit(g, tq * math.sqrt(var_g), R, tq * math.sqrt(max(var_R, 0)), lam,
                     1.96 * math.sqrt(cov_c[1, 1]), vc, 1.96 * math.sqrt(var_vc), floor, crange,
-                    (float(-R + d / 2), float(z[layer].max())), int(layer.sum()))
+                    (float(-R + d / 2), float(z[layer].max())), int(layer.sum()), **sys)
+
+
+def systematics(z: np.ndarray, vx: np.ndarray, vx_bed: np.ndarray, d: float, g: float, a: float, R: float,
+                vc: float, lam: float) -> dict[str, float]:
+    """The systematic error estimates ``NAME_sys`` of a converged slice fit (units of NAME).
+
+    Two choices of the fit are not fixed by the model, and each is made the other reasonable way
+    at the converged R:
+
+    * the layer fit's lower cut, -R + d (instead of -R + d/2): tracks within a bead of the
+      interface average the kink between the linear law and the creep over their height;
+    * the creep's top layer, d/2 lower: the first layer below -R holds beads of both sides.
+
+    NAME_sys is the largest change of NAME, and for R the quadrature sum of that and the free
+    surface's placement (:data:`SURFACE_SYS_D` d).  A choice whose fit is not possible (too few
+    tracks) adds nothing.
+
+    Parameters
+    ----------
+    z, vx : (n,) track heights (mm, from the free surface) and velocities (mm/s).
+    vx_bed : (n,) the velocities the creep is fitted to (drum rotation removed), mm/s.
+    d : bead diameter (mm).  g, a, R, vc, lam : the converged fit (1/s, mm/s, mm, mm/s, mm).
+    """
+    dg = dR = dlam = dvc = 0.0
+    cut = z > -R + d
+    if cut.sum() >= 10:
+        g2, a2, _, _ = line_fit(z[cut], vx[cut])
+        if g2 > 0:
+            dg, dR = abs(g2 - g), abs((a2 - vc) / g2 - R)
+    bed = z < -R
+    try:
+        vc2, lam2, _, _, _ = creep_fit(z[bed], vx_bed[bed], R, d, top_mm=d / 2)
+        dvc, dlam = abs(vc2 - vc), abs(lam2 - lam)
+        dR = max(dR, abs((a - vc2) / g - R))
+    except ValueError:
+        pass
+    return {"gamma_dot_per_s_sys": float(dg), "R_mm_sys": float(math.hypot(dR, SURFACE_SYS_D * d)),
+            "lambda_creep_mm_sys": float(dlam), "v_creep_mm_per_s_sys": float(dvc)}
 
 
 def _mean_variance_factor(n: int, r: float) -> float:

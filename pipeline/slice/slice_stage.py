@@ -24,7 +24,7 @@ import numpy as np
 from pipeline.slice.binarise import BinariseSettings, binarise
 from pipeline.errors import InputError
 from pipeline.slice.fastlocate import add_centres, fast_locate, supports as fast_supports
-from pipeline.slice.link import LinkSettings, link_window
+from pipeline.slice.link import Linker, LinkSettings, link_window
 from pipeline.slice.locate import Features, LocateSettings, choose_method, locate
 from pipeline.slice.orient import Orientation, orientation, to_flow, velocity_to_flow, view_polygon
 from pipeline.slice.profiles import Profile, build_profile, free_surface, layer_edges
@@ -57,6 +57,58 @@ class SliceSettings:
     centre_px: tuple[float, float] | None
     crop: bool = True
     locate_threads: int = 1  # threads locate_frames locates in (a run option; results do not depend on it)
+    prepare: "PrepareSection | None" = None  # the [prepare] table (frame preparation; None or all off: none)
+    config_base: str = "."                   # the folder the prepare table's paths are relative to
+    frames_path: str | None = None           # the scene's frames, sampled by the preparation
+    frame_times: np.ndarray | None = field(default=None, repr=False, compare=False)  # (n,) s, uneven intervals
+
+
+class NoFlowError(InputError):
+    """The frames hold no flowing layer to orient, profile or fit: too few tracks, no drift, or no
+    velocity gradient.  The message is one line with the numbers found (:func:`no_flow`).
+
+    ``stored_groups``: the groups already written to the output when it was raised (set by the
+    runner, which still publishes the features and tracks).
+    """
+
+    stored_groups: tuple[str, ...] = ()
+
+
+def no_flow(reason: str, tracking: "Tracking | None", settings: "SliceSettings", n_frames: int = 0,
+            n_features: int = 0) -> NoFlowError:
+    """A :class:`NoFlowError` saying ``reason`` with the tracks found, their median speed and the frames."""
+    if tracking is None:
+        return NoFlowError(f"no flowing layer to fit: {reason} (0 tracks, {n_features} features in {n_frames} frames)")
+    w = tracking.windows
+    mm_per_s = settings.pixel_size_mm * settings.fps
+    n = len(w["length"])
+    speed = float(np.median(np.hypot(w["vx_px"], w["vy_px"]))) if n else math.nan
+    weight = np.asarray(w["length"], float)
+    drift = (math.hypot(np.average(w["vx_px"], weights=weight), np.average(w["vy_px"], weights=weight))
+             if weight.sum() > 0 else math.nan)
+    return NoFlowError(f"no flowing layer to fit: {reason} ({n} tracks over {tracking.n_frames} frames, median speed "
+                       f"{speed * mm_per_s:.3g} mm/s = {speed:.3g} px/frame, mean drift {drift * mm_per_s:.3g} mm/s)")
+
+
+DRIFT_SIGMAS = 3.0
+"""The mean track velocity must differ from zero by this many standard errors to give a flow direction."""
+
+
+def drift_is_significant(vx_px: np.ndarray, vy_px: np.ndarray, weight: np.ndarray, sigmas: float = DRIFT_SIGMAS) -> bool:
+    """Whether the weighted mean velocity (vx, vy) is further than ``sigmas`` standard errors from zero
+    (each component's error from the weighted spread over the effective number of tracks)."""
+    w = np.asarray(weight, float)
+    if len(w) < 2 or w.sum() <= 0:
+        return False
+    neff = w.sum() ** 2 / (w * w).sum()
+    score = 0.0
+    for v in (np.asarray(vx_px, float), np.asarray(vy_px, float)):
+        m = np.average(v, weights=w)
+        var = np.average((v - m) ** 2, weights=w) / neff
+        if var <= 0:
+            return m != 0 or score > 0
+        score += m * m / var
+    return score > sigmas * sigmas
 
 
 def frame_settings(size_px: float = 5.0, *, invert: bool = False, method: str = "auto",
@@ -69,7 +121,7 @@ def frame_settings(size_px: float = 5.0, *, invert: bool = False, method: str = 
     and :func:`pipeline.locate` all come here, so that they find the same beads in the same frame.
     A 0 means "from the blob size": ``background_px`` 3 x size, ``block_px`` 4 x size (odd),
     ``min_area_px`` size^2 / 10 (at least 2), ``max_area_px`` 4 x size^2; ``method="auto"`` is
-    :func:`pipeline.slice.locate.choose_method` (gaussian below 8 px, disc from 8 px).
+    :func:`pipeline.slice.locate.choose_method` (gaussian below 8 px, disc from 8 px, dense from 15 px).
     """
     bs = BinariseSettings(method=threshold_method, threshold=threshold, invert=bool(invert),
                           background_px=background_px or int(round(3 * size_px)),
@@ -84,16 +136,31 @@ def slice_settings(scene: Scene) -> SliceSettings:
     """Resolve the scene's defaults (sizes in pixels from the bead diameter and blob size)."""
     d_px = scene.beads.diameter_mm / scene.scene.pixel_size_mm
     b, loc = scene.binarise, scene.locate
-    bs, ls = frame_settings(loc.size_px, invert=b.invert, method=loc.method, threshold_method=b.method,
+    size_px, invert, method = loc.size_px, b.invert, loc.method
+    if size_px == "auto" or invert == "auto":  # decided once from the scene's first frames
+        from pipeline.slice.autoparams import resolve_auto
+
+        size_px, invert, method = resolve_auto(scene.frames_path, size_px, invert, method)
+    bs, ls = frame_settings(size_px, invert=invert, method=method, threshold_method=b.method,
                             threshold=b.threshold, background_px=b.background_px, block_px=b.block_px,
                             min_area_px=loc.min_area_px, max_area_px=loc.max_area_px, noise_px=loc.noise_px)
     t = scene.track
     lk = LinkSettings(window=t.window, min_length=t.min_length, search_px=t.search_px or d_px / 2,
-                      tolerance_px=t.tolerance_px or d_px / 6)
+                      tolerance_px=t.tolerance_px or d_px / 6, predict=t.predict, field_tile_px=t.field_tile_px)
+    times = None
+    stamps = scene.prepare.timestamps
+    if stamps is not None and stamps != "camera":
+        from pathlib import Path
+
+        from pipeline.slice.prepare import read_timestamps
+
+        p = Path(stamps)
+        times = read_timestamps(p if p.is_absolute() else scene.base / p)
     return SliceSettings(bs, ls, lk, t.stride, scene.scene.fps, scene.scene.pixel_size_mm, scene.beads.diameter_mm,
                          scene.drum.gap_mm, scene.profile.layer_mm or scene.beads.diameter_mm,
                          scene.beads.porthole_factor, scene.profile.frame_fraction, scene.drum.omega_rpm,
-                         scene.drum.centre_px, scene.locate.crop)
+                         scene.drum.centre_px, scene.locate.crop, prepare=scene.prepare,
+                         config_base=str(scene.base), frame_times=times, frames_path=str(scene.frames_path))
 
 
 def locate_image(frame: np.ndarray, binarise_settings: BinariseSettings, locate_settings: LocateSettings,
@@ -101,6 +168,10 @@ def locate_image(frame: np.ndarray, binarise_settings: BinariseSettings, locate_
     """Binarise and locate one (rows, cols) frame (see :func:`locate_frame`)."""
     if fast_supports(binarise_settings, locate_settings):
         return fast_locate(frame, binarise_settings, locate_settings, row_spans)
+    if locate_settings.method == "dense":
+        from pipeline.slice.separate import separate_discs
+
+        return separate_discs(frame, locate_settings.size_px, binarise_settings.invert)
     mask, signal = binarise(frame, binarise_settings)
     return locate(mask, signal, locate_settings)
 
@@ -128,6 +199,8 @@ class Tracking:
     n_features: int
     shape: tuple[int, int]
     scale: float = HIST_OVERSAMPLE  # histogram cells per pixel (4, or coarser for huge frames)
+    ambiguous_fraction: float = math.nan  # link decisions refused as ambiguous / all link decisions
+    link_predict: str = "previous"  # how the first steps were predicted (the resolved link predict)
 
 
 def new_histogram(shape: tuple[int, int]) -> tuple[np.ndarray, float]:
@@ -180,12 +253,17 @@ def track_frames(features: Iterable[tuple[int, Features | None]], shape: tuple[i
     n_frames = n_feat = n_hist = 0
     next_track = 0
     hist_every = histogram_every(settings.frame_fraction)
+    linker = Linker(settings.link)
+    times = None if settings.frame_times is None else frame_intervals(settings.frame_times, settings.fps)
 
     def flush() -> None:
         nonlocal next_track
         if len(buf) < settings.link.min_length:
             return
-        wt = link_window(buf, settings.link, buf_start)
+        if times is not None and len(times) < buf_start + len(buf):
+            raise InputError(f"{len(settings.frame_times)} frame times (prepare.timestamps) for a movie of at least "
+                             f"{buf_start + len(buf)} frames: give one time per frame")
+        wt = linker(buf, buf_start, None if times is None else times[buf_start:buf_start + len(buf)])
         if len(wt.members):
             parts.append(wt.summary)
             if track_sink is not None:
@@ -221,10 +299,18 @@ def track_frames(features: Iterable[tuple[int, Features | None]], shape: tuple[i
             buf.append(np.stack([f.x_px, f.y_px], 1))
     flush()
     if not parts:
-        raise InputError("no bead could be tracked over the minimum track length (too few frames, or beads move "
-                         "more than half a diameter per frame?)")
+        raise no_flow(f"no bead could be tracked over {settings.link.min_length} frames (beads moving more than "
+                      "half a diameter per frame?)", None, settings, n_frames, n_feat)
     windows = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-    return Tracking(windows, hist, n_frames, n_hist, n_feat, shape, scale)
+    return Tracking(windows, hist, n_frames, n_hist, n_feat, shape, scale, linker.ambiguous_fraction, linker.mode)
+
+
+def frame_intervals(times_s: np.ndarray, fps: float) -> np.ndarray:
+    """Frame times (s) in nominal frame intervals, (t - t[0]) x fps: the time axis of the track
+    velocities when the intervals are uneven, so that velocities stay px per nominal frame and
+    ``fps`` converts them to mm/s as for an even movie."""
+    t = np.asarray(times_s, np.float64)
+    return (t - t[0]) * float(fps) if len(t) else t
 
 
 def histogram_every(frame_fraction: float) -> int:
@@ -304,12 +390,15 @@ class SliceResult:
     tracking: "Tracking | None" = field(default=None, repr=False)
 
 
-def orient_stage(tracking: Tracking) -> dict:
+def orient_stage(tracking: Tracking, settings: SliceSettings) -> dict:
     w = tracking.windows
+    if not drift_is_significant(w["vx_px"], w["vy_px"], w["length"]):
+        raise no_flow(f"the mean track velocity is within {DRIFT_SIGMAS:g} standard errors of zero (no drift)",
+                      tracking, settings)
     try:
         return {"orientation": orientation(w["vx_px"], w["vy_px"], w["length"])}
     except ValueError as exc:
-        raise InputError(str(exc)) from None
+        raise no_flow(str(exc), tracking, settings) from None
 
 
 def check_memory(shape: tuple[int, int], settings: SliceSettings) -> None:
@@ -333,7 +422,7 @@ def profile_stage(tracking: Tracking, orientation: Orientation, settings: SliceS
     try:
         z0 = free_surface(fz, tracking.n_frames_located, poly, s.diameter_mm, weights=hc)
     except ValueError as exc:
-        raise InputError(str(exc)) from None
+        raise no_flow(str(exc), tracking, settings) from None
     poly_z = poly - np.array([0.0, z0])
     _, tz = to_flow(w["x_px"], w["y_px"], o, px)
     tz = tz - z0
@@ -352,12 +441,13 @@ def profile_stage(tracking: Tracking, orientation: Orientation, settings: SliceS
     return {"profile": prof, "z_surface_mm": z0, "steady": (agree, p), "windows": windows}
 
 
-def fit_stage(windows: dict, orientation: Orientation, settings: SliceSettings) -> dict:
+def fit_stage(windows: dict, orientation: Orientation, settings: SliceSettings, tracking: Tracking) -> dict:
     vrot = rotation_velocity_x(windows["x_px"], windows["y_px"], orientation, settings)
     try:
-        return {"fit": fit_slice(windows["z_mm"], windows["vx_mm_per_s"], settings.diameter_mm, vrot)}
+        return {"fit": fit_slice(windows["z_mm"], windows["vx_mm_per_s"], settings.diameter_mm, vrot,
+                                 t_frame=windows["t_frame"])}
     except ValueError as exc:
-        raise InputError(f"slice fit: {exc}") from None
+        raise no_flow(f"slice fit: {exc}", tracking, settings) from None
 
 
 def needed_frames(n: int, settings: SliceSettings) -> np.ndarray:
@@ -377,16 +467,90 @@ def window_crop(window_pts: list[np.ndarray], shape: tuple[int, int], margin: fl
     return crop_spans(pts[:, 0], pts[:, 1], shape, margin) if len(pts) else None
 
 
+def prepared_locate(settings: SliceSettings, prep) -> Callable:
+    """``locate_frame`` for frames prepared by ``prep`` (a :class:`pipeline.slice.prepare.Preparation`,
+    or None: :func:`locate_frame` itself, nothing added): each frame prepared, then located, then
+    the features outside the ROI dropped."""
+    if prep is None or not prep.active:
+        return locate_frame
+    from dataclasses import replace
+
+    from pipeline.slice.prepare import inside, prepare_frame
+
+    if prep.inverts:  # the background subtraction turned dark beads bright
+        settings = replace(settings, binarise=replace(settings.binarise, invert=False))
+
+    def run(frame, _settings, spans=None):
+        f = locate_frame(prepare_frame(frame, prep), settings, spans)
+        if prep.roi is None:
+            return f
+        keep = inside(prep.roi, f.x_px, f.y_px)
+        return f if keep.all() else Features(f.x_px[keep], f.y_px[keep], f.mass[keep], f.area_px[keep])
+
+    return run
+
+
+def preparation_for(settings: SliceSettings, source, shape: tuple[int, int]):
+    """The :class:`pipeline.slice.prepare.Preparation` of ``settings.prepare`` for a frame source
+    (None when the table asks for nothing; the source is read only when a step needs a sample)."""
+    p = settings.prepare
+    if p is None:
+        return None
+    from pipeline.slice.prepare import build_preparation
+
+    return build_preparation(source, roi=p.roi, background=p.background, background_frames=p.background_frames,
+                             flat_field_px=p.flat_field_px, gain=p.gain, dead_pixels=p.dead_pixels or "none",
+                             invert=settings.binarise.invert, base=settings.config_base)
+
+
+def prepare_is_on(settings: SliceSettings) -> bool:
+    """Whether the scene's ``[prepare]`` table asks for anything (it is all off by default)."""
+    from pipeline.config.scene import PrepareSection
+
+    return settings.prepare is not None and settings.prepare != PrepareSection()
+
+
+def prepare_run(settings: SliceSettings, frames, shape: tuple[int, int]):
+    """(settings, preparation) for a run: the :class:`pipeline.slice.prepare.Preparation` of
+    ``settings.prepare`` (None when it asks for nothing: nothing is read or added) and, with
+    ``prepare.timestamps = "camera"``, the settings with the frame source's own frame times."""
+    p = settings.prepare
+    wants_prep = p is not None and (p.roi is not None or p.background != "none" or p.flat_field_px > 0
+                                    or p.gain != "none" or bool(p.dead_pixels))
+    wants_times = p is not None and p.timestamps == "camera"
+    if not (wants_prep or wants_times):
+        return settings, None
+    source = getattr(frames, "source", None)
+    if source is None and hasattr(frames, "__getitem__") and hasattr(frames, "__len__"):
+        source = frames
+    if source is None and settings.frames_path is not None:
+        from pipeline.frames import open_frames
+
+        source = open_frames(settings.frames_path)
+    if source is None:
+        raise InputError("[prepare] needs the frame source to sample (a file or a stack), not only a stream of frames")
+    if wants_times:
+        from dataclasses import replace
+
+        stamps = getattr(source, "timestamps_s", None)
+        if stamps is None:
+            raise InputError("prepare.timestamps = \"camera\" but the frames carry no frame times: give a timestamp file")
+        settings = replace(settings, frame_times=np.asarray(stamps, np.float64))
+    return settings, (preparation_for(settings, source, shape) if wants_prep else None)
+
+
 def locate_frames(frames: Iterable[np.ndarray | None], shape: tuple[int, int], settings: SliceSettings,
-                  clock: Clock) -> Iterator[tuple[int, Features | None]]:
+                  clock: Clock, prep=None) -> Iterator[tuple[int, Features | None]]:
     """Locate a stream of frames (None: a frame not needed), yielding (index, Features or None).
 
     With ``settings.crop`` each window is located only where the previous window had beads, widened
     by 2 d (:func:`pipeline.slice.fastlocate.crop_spans`): the empty area above the free surface is skipped.
     With ``settings.locate_threads`` > 1 (a run option; the results do not depend on it) the frames
     from one window start to the next are located in that many threads (the kernels release the
-    GIL), the next ones while the caller links these.
+    GIL), the next ones while the caller links these.  ``prep`` (a
+    :class:`pipeline.slice.prepare.Preparation`) prepares each frame first (:func:`prepared_locate`).
     """
+    locate_one = prepared_locate(settings, prep)
     w = settings.link.window
     margin = 2 * settings.diameter_mm / settings.pixel_size_mm
     spans, window_pts = None, []
@@ -399,7 +563,7 @@ def locate_frames(frames: Iterable[np.ndarray | None], shape: tuple[int, int], s
             if settings.crop and k % w == 0 and window_pts:
                 spans = window_crop(window_pts, shape, margin)
                 window_pts = []
-            feats = clock.run("locate", lambda: locate_frame(frame, settings, spans))
+            feats = clock.run("locate", lambda: locate_one(frame, settings, spans))
             if settings.crop:
                 window_pts.append(np.stack([feats.x_px, feats.y_px], 1))
             yield k, feats
@@ -422,7 +586,7 @@ def locate_frames(frames: Iterable[np.ndarray | None], shape: tuple[int, int], s
             if settings.crop and window_pts:  # the crop of the batches before, as frame by frame
                 spans = window_crop(window_pts, shape, margin)
                 window_pts = []
-            running = [(k, None if frame is None else pool.submit(locate_frame, frame, settings, spans))
+            running = [(k, None if frame is None else pool.submit(locate_one, frame, settings, spans))
                        for k, frame in batch]
             yield from done  # the caller links the previous batch while this one is located
             done = [(k, None if fut is None else clock.run("locate", fut.result)) for k, fut in running]
@@ -438,20 +602,22 @@ def slice_stages(settings: SliceSettings, feature_sink=None, track_sink=None,
 
     def track(frames, shape, clock):
         check_memory(shape, settings)  # before the first frame is located
-        located = locate_frames(timed(frames, "frames", clock), shape, settings, clock)
-        return {"tracking": track_frames(located, shape, settings, feature_sink, track_sink, frame_name)}
+        run_settings, prep = clock.run("prepare", lambda: prepare_run(settings, frames, shape))
+        located = locate_frames(timed(frames, "frames", clock), shape, run_settings, clock, prep)
+        return {"tracking": track_frames(located, shape, run_settings, feature_sink, track_sink, frame_name)}
 
     asdict = lambda x: {k: getattr(x, k) for k in x.__dataclass_fields__}
     return [
         Stage("track", ("frames", "shape", "clock"), ("tracking",), track,
               {"binarise": asdict(settings.binarise), "locate": asdict(settings.locate), "link": asdict(settings.link),
-               "stride": settings.stride, "crop": settings.crop}),
-        Stage("orient", ("tracking",), ("orientation",), orient_stage),
+               "stride": settings.stride, "crop": settings.crop,
+               **({"prepare": asdict(settings.prepare)} if prepare_is_on(settings) else {})}),
+        Stage("orient", ("tracking",), ("orientation",), lambda tracking: orient_stage(tracking, settings)),
         Stage("profile", ("tracking", "orientation"), ("profile", "z_surface_mm", "steady", "windows"),
               lambda tracking, orientation: profile_stage(tracking, orientation, settings),
               {"layer_mm": settings.layer_mm, "porthole": settings.porthole, "frame_fraction": settings.frame_fraction}),
-        Stage("fit", ("windows", "orientation"), ("fit",),
-              lambda windows, orientation: fit_stage(windows, orientation, settings),
+        Stage("fit", ("windows", "orientation", "tracking"), ("fit",),
+              lambda windows, orientation, tracking: fit_stage(windows, orientation, settings, tracking),
               {"omega_rpm": settings.omega_rpm, "centre_px": settings.centre_px}),
     ]
 
@@ -487,7 +653,14 @@ def write_slice(f, result: SliceResult, settings: SliceSettings) -> list[str]:
     g.attrs["creep_range_mm"] = np.array(fit.creep_range_mm)
     g.attrs["layer_fit_range_mm"] = np.array(fit.layer_range_mm)
     g.attrs["n_tracks"] = int(result.n_tracks)
+    if result.tracking is not None:  # units "1": link decisions refused as ambiguous / all link decisions
+        g.attrs["ambiguous_fraction"] = float(result.tracking.ambiguous_fraction)
+        g.attrs["link_predict"] = str(result.tracking.link_predict)
     g.attrs["n_frames"] = int(result.n_frames)
+    # the locate parameters used (resolved when the scene said "auto")
+    g.attrs["size_px_chosen"] = float(settings.locate.size_px)
+    g.attrs["invert_chosen"] = bool(settings.binarise.invert)
+    g.attrs["method_chosen"] = str(settings.locate.method)
     g.attrs["steady"] = bool(result.steady)
     g.attrs["steady_p"] = float(result.steady_p)
     g.attrs["z_surface_mm"] = float(result.z_surface_mm)
@@ -534,4 +707,5 @@ def read_tracking(f) -> Tracking:
     shape = tuple(int(v) for v in g.attrs["frame_shape"])
     hist = g["centre_histogram"]
     return Tracking(windows, hist[:], int(g.attrs["n_frames"]), int(g.attrs["n_frames_located"]),
-                    int(g.attrs["n_features"]), shape, float(hist.attrs.get("oversample", HIST_OVERSAMPLE)))
+                    int(g.attrs["n_features"]), shape, float(hist.attrs.get("oversample", HIST_OVERSAMPLE)),
+                    float(g.attrs.get("ambiguous_fraction", math.nan)), str(g.attrs.get("link_predict", "previous")))

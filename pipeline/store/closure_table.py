@@ -1,7 +1,8 @@
 """The closure table's file: reading slice and drum outputs for it, writing and reading ``TABLE.h5``.
 
 Layout of a closure table (``drumflow fit``): ``/closures`` attrs, each combined scalar NAME with
-NAME_ci95 and NAME_n_runs, ``best``, ``gamma_dot_independent``, ``gamma_dot_vs_R_per_s_per_mm`` and
+NAME_ci95, NAME_n_runs and, when its runs brought one, NAME_sys (the runs' systematics weighted as
+their values are: they are correlated between runs and do not average down), ``best``, ``gamma_dot_independent``, ``gamma_dot_vs_R_per_s_per_mm`` and
 ``gamma_dot_vs_theta_per_s_per_deg`` (with _ci95); groups ``/closures/runs``, ``/closures/F1F2`` and
 ``/closures/profiles`` of columns, each with its ``units`` attr.  The combining itself is
 :func:`closures.table.build_table`.
@@ -60,8 +61,19 @@ def read_run(path: str | Path) -> RunRecord:
 
 SLICE_NEEDS = ("theta_deg", "R_mm", "R_mm_ci95", "gamma_dot_per_s", "gamma_dot_per_s_ci95", "lambda_creep_mm",
                "lambda_creep_mm_ci95")
-DRUM_NEEDS = ("omega_rpm", "p_a_per_s", "p_a_per_s_ci95", "p_b_per_s", "p_b_per_s_ci95", "mu", "mu_ci95",
-              "eta_per_m", "eta_per_m_ci95", "gamma_dot_per_s")
+DRUM_NEEDS = ("omega_rpm", "p_a_per_s", "p_a_per_s_ci95", "p_b_per_s", "p_b_per_s_ci95")
+DRUM_SHEAR_NEEDS = ("mu", "mu_ci95", "eta_per_m", "eta_per_m_ci95", "gamma_dot_per_s")
+"""What a drum run fitted with a shear rate must hold; one without (``/closures`` attr
+``needs_gamma_dot``) has p only, and its mu, eta are NaN in the table."""
+
+
+def _fitted_into(row: dict, g, names) -> None:
+    """NAME and NAME_ci95 of each of ``names`` from ``g``'s attrs into ``row`` (NaN when absent),
+    and NAME_sys when the output has one (older outputs have none)."""
+    for k in names:
+        row[k], row[k + "_ci95"] = float(_attr(g, k)), float(_attr(g, k + "_ci95"))
+        if k + "_sys" in g.attrs:
+            row[k + "_sys"] = float(_attr(g, k + "_sys"))
 
 
 def _read_run(f, path: Path) -> RunRecord:
@@ -73,19 +85,16 @@ def _read_run(f, path: Path) -> RunRecord:
     if "slice" in f:
         s = f["slice"]
         require(s, SLICE_NEEDS, where)
-        row.update(kind="slice", theta_deg=float(_attr(s, "theta_deg")), R_mm=float(_attr(s, "R_mm")),
-                   R_mm_ci95=float(_attr(s, "R_mm_ci95")))
-        for k in ("gamma_dot_per_s", "lambda_creep_mm"):
-            row[k], row[k + "_ci95"] = float(_attr(s, k)), float(_attr(s, k + "_ci95"))
+        row.update(kind="slice", theta_deg=float(_attr(s, "theta_deg")))
+        _fitted_into(row, s, ("R_mm", "gamma_dot_per_s", "lambda_creep_mm"))
         cfg = str(f.attrs.get("config", ""))
         row["omega_rpm"] = _omega_from_config(cfg)
     if "interfaces" in f and "closures" in f:
         c = f["closures"]
-        require(c, DRUM_NEEDS, where)
+        require(c, DRUM_NEEDS if "needs_gamma_dot" in c.attrs else DRUM_NEEDS + DRUM_SHEAR_NEEDS, where)
         require(f["interfaces/curvilinear"], ("x_mm", "X_mm", "H_mm", "theta_deg", "R_mm"), where)
         row.update(kind="drum", omega_rpm=float(_attr(c, "omega_rpm")), best=str(_attr(c, "best", "")))
-        for k in ("p_a_per_s", "p_b_per_s", "mu", "eta_per_m", "mu_fitted_p", "eta_fitted_p_per_m"):
-            row[k], row[k + "_ci95"] = float(_attr(c, k)), float(_attr(c, k + "_ci95"))
+        _fitted_into(row, c, ("p_a_per_s", "p_b_per_s", "mu", "eta_per_m", "mu_fitted_p", "eta_fitted_p_per_m"))
         row["rms_a_mm"], row["rms_b_mm"] = float(_attr(c, "rms_a_mm")), float(_attr(c, "rms_b_mm"))
         row["gamma_dot_drum_per_s"] = float(_attr(c, "gamma_dot_per_s"))
         if "F1F2" in c:
@@ -114,12 +123,13 @@ def _omega_from_config(text: str) -> float:
 
 
 def write_table(f, t: ClosureTable) -> None:
-    """``/closures`` attrs (each scalar with _ci95), ``/closures/runs``, ``F1F2`` and ``profiles`` tables."""
+    """``/closures`` attrs (each scalar with _ci95, and _sys when its runs had one), ``/closures/runs``,
+    ``F1F2`` and ``profiles`` tables."""
     import h5py
 
     g = f.create_group("closures")
     for k, e in t.scalars.items():
-        write_fitted(g, k, e.value, e.ci95)
+        write_fitted(g, k, e.value, e.ci95, e.sys)
         g.attrs[k + "_n_runs"] = e.n_runs
     g.attrs["best"] = t.best
     g.attrs["gamma_dot_independent"] = t.gamma_dot_independent

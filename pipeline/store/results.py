@@ -96,6 +96,10 @@ class SliceResults:
     diameter_mm: float | None = None
     gap_mm: float | None = None
     porthole_factor: float | str | None = None
+    gamma_dot_per_s_sys: float | None = None
+    R_mm_sys: float | None = None
+    lambda_creep_mm_sys: float | None = None
+    v_creep_mm_per_s_sys: float | None = None
     profile: pd.DataFrame = field(default=None, repr=False)
     windows: pd.DataFrame | None = field(default=None, repr=False)
     centre_histogram: np.ndarray | None = field(default=None, repr=False)
@@ -104,6 +108,10 @@ class SliceResults:
     def fitted(self) -> dict[str, tuple[float, float]]:
         """Every fitted scalar of ``/slice`` as ``name -> (value, ci95)``."""
         return fitted_of(self.attrs)
+
+    def systematics(self) -> dict[str, float]:
+        """``name -> NAME_sys`` (the systematic's estimate) for every fitted scalar that has one."""
+        return systematics_of(self.attrs)
 
 
 @dataclass(frozen=True)
@@ -147,6 +155,10 @@ class Closures:
     def fitted(self) -> dict[str, tuple[float, float]]:
         """Every fitted scalar of ``/closures`` as ``name -> (value, ci95)``."""
         return fitted_of(self.attrs)
+
+    def systematics(self) -> dict[str, float]:
+        """``name -> NAME_sys`` (the systematic's estimate) for every fitted scalar that has one."""
+        return systematics_of(self.attrs)
 
 
 @dataclass(frozen=True)
@@ -310,14 +322,16 @@ class Results:
         if self.slice is not None:
             s = self.slice
             lines.append(f"slice: theta = {s.theta_deg:.2f} +- {s.theta_deg_ci95:.2f} deg, "
-                         f"gamma_dot = {s.gamma_dot_per_s:.2f} +- {s.gamma_dot_per_s_ci95:.2f} 1/s, "
-                         f"R = {s.R_mm:.2f} +- {s.R_mm_ci95:.2f} mm, "
-                         f"lambda = {s.lambda_creep_mm:.2f} +- {s.lambda_creep_mm_ci95:.2f} mm "
+                         f"gamma_dot = {with_sys(s.gamma_dot_per_s, s.gamma_dot_per_s_ci95, s.gamma_dot_per_s_sys)} 1/s, "
+                         f"R = {with_sys(s.R_mm, s.R_mm_ci95, s.R_mm_sys)} mm, "
+                         f"lambda = {with_sys(s.lambda_creep_mm, s.lambda_creep_mm_ci95, s.lambda_creep_mm_sys)} mm "
                          f"({s.n_tracks} tracks, {s.n_frames} frames, steady {s.steady})")
         if self.closures is not None:
             fits = self.closures.fitted()
             names = [k for k in CLOSURE_HEADLINE if k in fits] + [k for k in fits if k not in CLOSURE_HEADLINE]
-            parts = [f"{name} = {fits[name][0]:.4g} +- {fits[name][1]:.2g}" for name in names]
+            sys_ = systematics_of(self.closures.attrs)
+            parts = [f"{name} = {fits[name][0]:.4g} +- {fits[name][1]:.2g}"
+                     + (f" (stat) +- {sys_[name]:.2g} (sys)" if name in sys_ else "") for name in names]
             lines.append("closures: " + ", ".join(parts) + (f", best {self.closures.best}" if self.closures.best else ""))
         if self.solution is not None:
             s = self.solution
@@ -438,6 +452,18 @@ def plain(value: Any) -> Any:
 
 def attrs_of(obj: h5py.HLObject) -> dict[str, Any]:
     return {k: plain(v) for k, v in obj.attrs.items()}
+
+
+def systematics_of(attrs: dict) -> dict[str, float]:
+    """``name -> NAME_sys`` for every attribute NAME with both ``NAME_ci95`` and ``NAME_sys``."""
+    return {k: float(attrs[k + "_sys"]) for k in attrs
+            if k + "_ci95" in attrs and k + "_sys" in attrs and not k.endswith(("_ci95", "_sys"))}
+
+
+def with_sys(value: float, ci95: float, sys: float | None, digits: int = 2) -> str:
+    """``"v +- ci95"``, and ``" (stat) +- sys (sys)"`` after it when a systematic is known."""
+    text = f"{value:.{digits}f} +- {ci95:.{digits}f}"
+    return text if sys is None else f"{text} (stat) +- {sys:.{digits}f} (sys)"
 
 
 def fitted_of(attrs: dict) -> dict[str, tuple[float, float]]:

@@ -193,10 +193,14 @@ def write(group: h5py.Group, name: str, data, units: str, compress: bool = True,
     return ds
 
 
-def write_fitted(group: h5py.Group, name: str, value: float, ci95: float) -> None:
-    """Write a fitted scalar NAME and its 95 % half-width NAME_ci95 as attributes."""
+def write_fitted(group: h5py.Group, name: str, value: float, ci95: float, sys: float | None = None) -> None:
+    """Write a fitted scalar NAME and its 95 % half-width NAME_ci95 as attributes, and, if given,
+    NAME_sys: the estimate of its systematic error (same units; docs/uncertainties.md says how
+    each is estimated), to be quoted beside the statistical interval, not inside it."""
     group.attrs[name] = float(value)
     group.attrs[name + "_ci95"] = float(ci95)
+    if sys is not None:
+        group.attrs[name + "_sys"] = float(sys)
 
 
 def write_root_attrs(f: h5py.File, *, config_text: str, config_hash: str, source: str,

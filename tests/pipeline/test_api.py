@@ -169,9 +169,9 @@ def test_link_takes_trackpys_features_and_drumflows(rendered, features):
     import trackpy
 
     frames, _ = rendered
-    tp = trackpy.batch(frames[:10], 5, minmass=300, processes=1)
+    tp = trackpy.batch(frames[:10], 5, minmass=200, processes=1)
     t = pipeline.link(tp, D_PX / 2)
-    assert len(t) > 0 and "particle" in t and {"ep", "signal"} <= set(t.columns)
+    assert t["particle"].nunique() >= 5 and {"ep", "signal"} <= set(t.columns)
     ours = features.rename(columns={"x": "x_px", "y": "y_px"})[["frame", "x_px", "y_px"]]
     a = pipeline.link(ours, D_PX / 2)
     b = pipeline.link(features, D_PX / 2)

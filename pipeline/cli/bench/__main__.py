@@ -13,10 +13,12 @@ from pipeline.cli.bench.pareto import compile_bytecode, format_table, mark_paret
 # (module, function) per benchmark; a bench returns rows, or (rows, goal lines)
 BENCHES = {
     "slice": ("pipeline.cli.bench.slice_bench", "bench_slice"),
+    "locate": ("pipeline.cli.bench.locate_bench", "bench_locate"),
     "drum": ("pipeline.cli.bench.drum_bench", "bench_drum"),
     "solver": ("pipeline.cli.bench.solver_bench", "bench_solver"),
     "end-to-end": ("pipeline.cli.bench.end_to_end", "bench_e2e"),
     "memory": ("pipeline.cli.bench.end_to_end", "bench_memory"),
+    "coverage": ("pipeline.cli.bench.coverage", "bench_coverage"),
 }
 
 

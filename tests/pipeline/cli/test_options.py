@@ -17,7 +17,7 @@ import pytest
 from pipeline.cli.main import COMMANDS, main
 
 OUT_FILE = {"run", "locate", "fit", "solve", "porthole"}
-OUT_DIR = {"render", "demo", "report", "bench"}
+OUT_DIR = {"render", "demo", "report", "bench", "inspect"}
 # every metavar a command may show, positional or option
 VOCABULARY = {"OUT.h5", "DIR", "KEY=VALUE", "FRAMES", "CONFIG.toml", "SCENE.toml", "SCENE.toml|FRAMES",
               "MM", "PX", "HZ", "N", "S", "ADDRESS", "PEM", "STAGE", "LO", "HI"}

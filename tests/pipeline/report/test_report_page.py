@@ -305,3 +305,37 @@ def test_bad_input_is_one_line_and_status_2(case, message, campaign, tmp_path, c
     assert case == "dir_is_file" or not out.exists()  # nothing drawn before the inputs are checked
     with pytest.raises(InputError, match=message):
         build_report([campaign["slice3"], bad], out)
+
+
+def test_a_drum_run_without_gamma_dot_is_reported(campaign, tmp_path, capsys):
+    # the campaign's drum movie run without closure.gamma_dot_per_s: p only (mu, eta absent,
+    # /closures attr needs_gamma_dot); figs. 9 and 10 need gamma_dot and are left out, and the
+    # page says so in one line; the drum table shows p with its systematic
+    from pipeline.config.schema import read_toml
+
+    movie = campaign["drum3"].parent / "drum_movie"
+    doc = read_toml(movie / "scene.toml")
+    doc.pop("closure")
+    (movie / "scene_no_gamma_dot.toml").write_text(dump_toml(doc))
+    run = tmp_path / "nog.h5"
+    run_scene(load_scene(movie / "scene_no_gamma_dot.toml", ["interfaces.bursts=2", "closure.n_boot=200"]), run)
+    with h5py.File(run, "r") as f:
+        a = dict(f["closures"].attrs)
+    assert "needs_gamma_dot" in a and "mu" not in a and "p_a_per_s_sys" in a
+    out = tmp_path / "report"
+    assert cli(["report", str(run), "--out", str(out), "-q"]) == 0
+    assert "Traceback" not in capsys.readouterr().err
+    assert sorted(p.stem for p in out.glob("*.png")) == ["fig8_profiles_nog"]
+    page = (out / HTML_NAME).read_text()
+    assert page.count("need the shear rate") == 1 and "figs. 9 and 10 need it too" in page
+    assert f"{a['p_a_per_s']:.4g} ± {a['p_a_per_s_ci95']:.2g} (stat) ± {a['p_a_per_s_sys']:.2g} (sys)" in page
+    # the same run in a closure table: p with the run's own systematic (one run), mu not measured
+    table = tmp_path / "table.h5"
+    assert cli(["fit", str(run), "--out", str(table), "-q"]) == 0
+    with h5py.File(table, "r") as f:
+        c = f["closures"].attrs
+        assert c["p_a_per_s_sys"] == pytest.approx(a["p_a_per_s_sys"])
+        assert c["mu_n_runs"] == 0 and "mu_sys" not in c
+    page = build_report([table], tmp_path / "table_report")
+    html_text = (tmp_path / "table_report" / HTML_NAME).read_text()
+    assert "<th>systematic</th>" in html_text and f"{a['p_a_per_s_sys']:.2g}" in html_text

@@ -59,3 +59,49 @@ def test_halves_agree_with_correlated_tracks_and_detects_a_change():
     for seed in range(5):  # a change of 8 mm/s between the halves is caught
         z, v, t = _persistent_tracks(np.random.default_rng(seed), shift_mm_per_s=8.0)
         assert not halves_agree(z, v, t, edges, 400)[0]
+
+
+def _rows(rng, R, n_rows_bed, d=3.0, per_row=600, top_frac=0.25):
+    """Track heights in rows whose beads sit in the top quarter of each layer one d wide (z edges
+    at 0, -d, -2d, ...), as in a packing whose rows do not fill a layer evenly."""
+    tops = -d * np.arange(int(np.ceil(R / d)) + n_rows_bed)
+    return (tops[:, None] - rng.uniform(0.05, top_frac * d, (tops.size, per_row))).ravel()
+
+
+def test_fit_uses_the_tracks_mean_height_not_the_layer_centre():
+    # truth: the analytic model (g 34, R 12, v_c 3, lambda 7.6) at each track's own height; the
+    # beads sit 0.05-0.75 mm below the top of their layer, ~1 mm above its centre (34 mm/s of shear)
+    from pipeline.slice.profiles import velocity_profile
+
+    rng = np.random.default_rng(7)
+    g, R, vc, lam = 34.0, 12.0, 3.0, 7.6
+    z = _rows(rng, R, 12)
+    v = model(z, g, R, vc, lam) + rng.normal(0, 1, z.size) * np.where(z > -R, 5.0, 0.05)
+    fit = fit_slice(z, v, 3.0)
+    assert abs(fit.gamma_dot_per_s - g) < fit.gamma_dot_per_s_ci95 + fit.gamma_dot_per_s_sys
+    assert abs(fit.R_mm - R) < fit.R_mm_ci95 + fit.R_mm_sys
+    assert abs(fit.lambda_creep_mm / lam - 1) < 0.05
+    # the layer means sit on the model at the tracks' mean height, and ~1 mm off at the centre
+    edges = np.arange(-R - 6.0, 0.01, 3.0)
+    vp = velocity_profile(z, v, np.zeros_like(v), edges)
+    centre = (edges[:-1] + edges[1:]) / 2
+    layer = centre > -R
+    assert np.all(np.abs(vp["vx"][layer] - model(vp["z"][layer], g, R, vc, lam)) < 1.0)
+    assert np.all(np.abs(vp["vx"][layer] - model(centre[layer], g, R, vc, lam)) > 20.0)
+
+
+def test_systematics_are_the_analysis_choices_and_the_surface():
+    # truth: the analytic model; R's systematic holds at least the free surface's placement
+    from pipeline.slice.slice_fit import SURFACE_SYS_D
+
+    rng = np.random.default_rng(3)
+    z = rng.uniform(-40, -0.5, 30000)
+    v = model(z, 34.0, 12.0, 3.0, 7.6) + rng.normal(0, 1, z.size) * np.where(z > -12, 15.0, 0.3)
+    fit = fit_slice(z, v, 3.0)
+    sys = fit.systematics()
+    assert set(sys) == {"gamma_dot_per_s", "R_mm", "lambda_creep_mm", "v_creep_mm_per_s"}
+    assert all(np.isfinite(s) and s >= 0 for s in sys.values())
+    assert fit.R_mm_sys >= SURFACE_SYS_D * 3.0
+    # on data that follow the model exactly the choices move the scalars by about their noise only
+    assert fit.gamma_dot_per_s_sys < 2 * fit.gamma_dot_per_s_ci95
+    assert fit.lambda_creep_mm_sys < 2 * fit.lambda_creep_mm_ci95
