@@ -336,6 +336,6 @@ def test_a_drum_run_without_gamma_dot_is_reported(campaign, tmp_path, capsys):
         c = f["closures"].attrs
         assert c["p_a_per_s_sys"] == pytest.approx(a["p_a_per_s_sys"])
         assert c["mu_n_runs"] == 0 and "mu_sys" not in c
-    page = build_report([table], tmp_path / "table_report")
+    build_report([table], tmp_path / "table_report")
     html_text = (tmp_path / "table_report" / HTML_NAME).read_text()
     assert "<th>systematic</th>" in html_text and f"{a['p_a_per_s_sys']:.2g}" in html_text
