@@ -14,9 +14,12 @@ area limits.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
+
+from pipeline.cli.locate_command import invert_choice, size_choice
 
 OVERLAY_NAME, SIZES_NAME, SUBPIXEL_NAME = "overlay.png", "sizes.png", "subpixel.png"
 DEFAULT_SIZE_PX = 5.0  # pipeline.locate's default, used when no guess is available
@@ -36,9 +39,10 @@ def register(sub, common) -> None:
     p.add_argument("--frame", type=int, default=0, metavar="N", help="the frame to draw (default 0)")
     p.add_argument("--track-frames", type=int, default=10, metavar="N",
                    help="frames N, N+1, ... linked into the tracks drawn (default 10)")
-    p.add_argument("--size", type=float, default=None, metavar="PX",
-                   help="typical particle (blob) diameter in px (default: the guess; then --invert alone sets invert)")
-    p.add_argument("--invert", action="store_true", help="dark particles on a bright background")
+    p.add_argument("--size", type=size_choice, default="auto", metavar="PX",
+                   help="typical particle (blob) diameter in px, or auto (default): the guess's")
+    p.add_argument("--invert", nargs="?", const="true", default="auto", type=invert_choice, metavar="{auto,true,false}",
+                   help="dark particles on a bright background (--invert alone: true; auto (default): the guess's)")
     p.add_argument("--method", choices=["auto", "binary", "grey", "gaussian", "disc", "dense", "trackpy"],
                    help="centroid estimator (default: the guess's with no --size, else auto)")
     p.add_argument("--search", type=float, default=None, metavar="PX",
@@ -60,13 +64,8 @@ class Choice:
 def guess_of(frames):
     """The automatic guess (:func:`pipeline.slice.autoparams.guess_parameters`), or a one-line
     reason why there is none (a str)."""
-    try:
-        from pipeline.slice.autoparams import guess_parameters
-    except ModuleNotFoundError as exc:
-        if exc.name == "pipeline.slice.autoparams":
-            return "no automatic guess in this version"
-        raise
     from pipeline.errors import USER_ERRORS
+    from pipeline.slice.autoparams import guess_parameters
 
     try:
         return guess_parameters(frames)
@@ -75,16 +74,17 @@ def guess_of(frames):
 
 
 def choose(args: argparse.Namespace, guess) -> Choice:
-    """Explicit --size (and --invert, --method) win; without --size the guess sets what is not given."""
-    if args.size is not None:
-        if not (args.size > 0 and math.isfinite(args.size)):
-            from pipeline.errors import InputError
-
-            raise InputError(f"--size {args.size:g}: the particle size must be a positive number of pixels")
-        return Choice(float(args.size), bool(args.invert), args.method or "auto", "given")
+    """Explicit --size, --invert and --method win; what is left "auto" comes from the guess (or, with
+    no guess, the defaults of :func:`pipeline.locate`)."""
+    given = args.size != "auto" and args.invert != "auto"
     if isinstance(guess, str):
-        return Choice(DEFAULT_SIZE_PX, bool(args.invert), args.method or "auto", "default")
-    return Choice(float(guess.size_px), bool(args.invert or guess.invert), args.method or guess.method, "guess")
+        size, invert, method = DEFAULT_SIZE_PX, False, "auto"
+    else:
+        size, invert, method = float(guess.size_px), bool(guess.invert), guess.method
+    size = size if args.size == "auto" else float(args.size)
+    invert = invert if args.invert == "auto" else args.invert == "true"
+    method = args.method or (method if args.size == "auto" else "auto")
+    return Choice(size, invert, method, "given" if given else "default" if isinstance(guess, str) else "guess")
 
 
 def describe_guess(guess) -> str:
@@ -133,6 +133,12 @@ def main(args: argparse.Namespace) -> int:
         raise InputError(f"--track-frames {args.track_frames}: give at least 1")
     guess = guess_of(frames)
     c = choose(args, guess)
+    if args.invert != "auto":
+        from pipeline.slice.autoparams import polarity_warning
+
+        warning = polarity_warning(frames[args.frame], c.invert, c.size_px)
+        if warning:
+            logging.getLogger("drumflow").warning(f"warning: {warning}")
     last = min(n, args.frame + args.track_frames)
     feats = pipeline.batch(frames[args.frame:last], diameter=c.size_px, invert=c.invert, method=c.method)
     here = feats[feats["frame"] == args.frame]
