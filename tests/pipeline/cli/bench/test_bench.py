@@ -10,16 +10,17 @@ from pipeline.cli.bench.__main__ import BENCHES, run
 from pipeline.cli.bench.pareto import COLUMNS, mark_pareto
 
 
-@pytest.mark.slow  # the whole quick bench: about a minute
+@pytest.mark.slow  # the quick bench but its coverage table (16 movies; tests/pipeline/run/test_uncertainties.py): about a minute
 def test_quick_bench_writes_a_well_formed_table(tmp_path, capsys):
-    assert run(True, tmp_path) == 0
+    assert run(True, tmp_path, [name for name in BENCHES if name != "coverage"]) == 0
     printed = capsys.readouterr().out
     with open(tmp_path / "bench.csv") as f:
         rows = list(csv.DictReader(f))
     assert rows and list(rows[0]) == COLUMNS
     stages = {r["stage"] for r in rows}
-    # every benchmark contributed: slice (locate, link, stages), drum, solver, end to end, memory
-    assert {"slice", "slice-loc", "slice-link", "interfaces", "drum", "solver", "end-to-end", "memory"} <= stages
+    # every benchmark contributed: slice (locate, link, stages), dense and real locate, drum, solver, end to end, memory
+    assert {"slice", "slice-loc", "slice-link", "locate-dense", "locate-real", "interfaces", "drum", "solver",
+            "end-to-end", "memory"} <= stages
     for r in rows:
         assert r["setting"] and r["default"] in ("True", "False") and r["pareto"] in ("True", "False", "None", "")
         assert math.isnan(float(r["seconds"])) or float(r["seconds"]) >= 0
@@ -30,7 +31,8 @@ def test_quick_bench_writes_a_well_formed_table(tmp_path, capsys):
     assert (tmp_path / "bench.png").stat().st_size > 0
     text = (tmp_path / "bench.txt").read_text()
     assert "goals:" in text and "trackpy" in text
-    assert "Pareto front" in printed and set(BENCHES) == {"slice", "drum", "solver", "end-to-end", "memory"}
+    assert "Pareto front" in printed
+    assert set(BENCHES) == {"slice", "locate", "drum", "solver", "end-to-end", "memory", "coverage"}
 
 
 def test_pareto_front_marks_the_settings_no_other_beats():
