@@ -296,9 +296,8 @@ def _clear_in_projection(tree2: cKDTree, n: int, stale: np.ndarray, own: np.ndar
     valid[nb_ok] &= ~stale[nb[nb_ok]]
     clear = ~valid.any(1)
     if len(moved_t):
-        dx = np.abs(flat[:, None, 0] - moved_t[None, :, 0])
-        dx = np.minimum(dx, period_x_mm - dx)
-        clear &= (dx ** 2 + (flat[:, None, 2] - moved_t[None, :, 2]) ** 2).min(1) >= r_mm ** 2
+        moved = cKDTree(moved_t[:, [0, 2]], boxsize=tree2.boxsize)
+        clear &= moved.query(flat[:, [0, 2]], k=1)[0] >= r_mm
     return clear
 
 
@@ -320,11 +319,8 @@ def _first_free(tree: cKDTree, pos_t: np.ndarray, stale: np.ndarray, own: np.nda
     valid = nb_ok & (nb != np.repeat(own, tries)[:, None])
     valid[nb_ok] &= ~stale[nb[nb_ok]]
     near = np.where(valid, dist, np.inf).min(1)
-    if len(moved_t):
-        dx = np.abs(flat[:, None, 0] - moved_t[None, :, 0])
-        dx = np.minimum(dx, period_x_mm - dx)
-        dm = np.sqrt(dx ** 2 + (flat[:, None, 1] - moved_t[None, :, 1]) ** 2 + (flat[:, None, 2] - moved_t[None, :, 2]) ** 2)
-        near = np.minimum(near, dm.min(1))
+    if len(moved_t):  # a tree: the beads moved in one pass grow with the overlaps of a long sheared movie
+        near = np.minimum(near, cKDTree(moved_t, boxsize=box).query(flat, k=1)[0])
     if tree2 is not None:
         clear = _clear_in_projection(tree2, len(pos_t), stale, np.repeat(own, tries), flat, moved_t, d_mm / 2,
                                      period_x_mm)
