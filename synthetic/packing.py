@@ -287,7 +287,7 @@ def reseat(rng: np.random.Generator, pos: np.ndarray, idx: np.ndarray, d_min_mm:
 
 
 def _clear_in_projection(tree2: cKDTree, n: int, stale: np.ndarray, own: np.ndarray, flat: np.ndarray,
-                         moved_t: np.ndarray, r_mm: float, period_x_mm: float) -> np.ndarray:
+                         moved_t: np.ndarray, r_mm: float) -> np.ndarray:
     """(len(flat),) True where a candidate centre, seen through the glass, lies at least ``r_mm``
     from every bead's centre (other than its own bead and the stale ones) and every moved one."""
     dist, nb = tree2.query(flat[:, [0, 2]], k=min(8, n), distance_upper_bound=r_mm)
@@ -302,7 +302,7 @@ def _clear_in_projection(tree2: cKDTree, n: int, stale: np.ndarray, own: np.ndar
 
 
 def _first_free(tree: cKDTree, pos_t: np.ndarray, stale: np.ndarray, own: np.ndarray, cand: np.ndarray,
-                moved_t: np.ndarray, d_mm: float, period_x_mm: float, box: np.ndarray,
+                moved_t: np.ndarray, d_mm: float, box: np.ndarray,
                 best_effort: bool = False, tree2: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
     """For candidates ``cand`` (m, T, 3) of beads ``own`` (m,) (tree coordinates), the rows that
     found a free candidate and the chosen centres.  A candidate is blocked by any bead of ``tree``
@@ -322,8 +322,7 @@ def _first_free(tree: cKDTree, pos_t: np.ndarray, stale: np.ndarray, own: np.nda
     if len(moved_t):  # a tree: the beads moved in one pass grow with the overlaps of a long sheared movie
         near = np.minimum(near, cKDTree(moved_t, boxsize=box).query(flat, k=1)[0])
     if tree2 is not None:
-        clear = _clear_in_projection(tree2, len(pos_t), stale, np.repeat(own, tries), flat, moved_t, d_mm / 2,
-                                     period_x_mm)
+        clear = _clear_in_projection(tree2, len(pos_t), stale, np.repeat(own, tries), flat, moved_t, d_mm / 2)
         near = np.where(clear, near, np.minimum(near, 0.5 * d_mm))
     near = near.reshape(m, tries)
     if best_effort:
@@ -392,7 +391,7 @@ def resolve_overlaps(rng: np.random.Generator, pos: np.ndarray, d_min_mm: float,
             cand[..., 0] = rng.uniform(0, period_x_mm, (todo.size, tries))
             cand[..., 1] = rng.uniform(lo_d, hi_d, (todo.size, tries))
             cand[..., 2] = base[:, 2:3]
-        rows, choice = _first_free(tree, pos_t, stale, todo, cand, moved_t, d_mm, period_x_mm, box,
+        rows, choice = _first_free(tree, pos_t, stale, todo, cand, moved_t, d_mm, box,
                                    best_effort=how == "force", tree2=None if how == "slip" else tree2)
         j = todo[rows]
         stale[j] = True
