@@ -84,16 +84,25 @@ truth; 0.1 d covers most of them."""
 
 
 def line_fit(z: np.ndarray, v: np.ndarray) -> tuple[float, float, np.ndarray, int]:
-    """Least squares v = b z + a; returns (b, a, covariance of (b, a), dof)."""
+    """Least squares v = b z + a; returns (b, a, covariance of (b, a), dof).
+
+    The closed form about the mean height (centred sums, as stable as a QR solve for two
+    parameters): the fit runs on every track window of a movie, dozens of times per fit.
+    """
     if len(z) < 2 or np.ptp(z) <= 0:  # two points fix a line: first_interface fits two layer means of a thin layer
         raise ValueError(f"a straight line needs at least 2 tracks at different heights, got {len(z)}")
-    A = np.stack([z, np.ones_like(z)], 1)
-    coef, res, rank, _ = np.linalg.lstsq(A, v, rcond=None)
-    dof = max(len(z) - 2, 1)
-    resid = v - A @ coef
-    s2 = float(resid @ resid) / dof
-    cov = s2 * np.linalg.inv(A.T @ A)
-    return float(coef[0]), float(coef[1]), cov, dof
+    n = len(z)
+    z_mean, v_mean = float(z.mean()), float(v.mean())
+    dz = z - z_mean
+    szz = float(np.sum(dz * dz))  # sums of products, not BLAS dots: no BLAS threads for a 2x2 problem
+    b = float(np.sum(dz * (v - v_mean))) / szz
+    a = v_mean - b * z_mean
+    dof = max(n - 2, 1)
+    resid = v - (b * z + a)
+    s2 = float(np.sum(resid * resid)) / dof
+    # inverse of A^T A for A = [z, 1]: [[1, -z_mean], [-z_mean, sum z^2 / n]] / szz
+    cov = s2 / szz * np.array([[1.0, -z_mean], [-z_mean, szz / n + z_mean * z_mean]])
+    return float(b), float(a), cov, dof
 
 
 def binned_means(z: np.ndarray, v: np.ndarray, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -121,14 +130,19 @@ def trimmed_binned_means(z: np.ndarray, v: np.ndarray, edges: np.ndarray, cut: f
     idx = np.digitize(z, edges) - 1
     m = len(edges) - 1
     zm, mean, se = (np.full(m, np.nan) for _ in range(3))
-    n = np.bincount(idx[(idx >= 0) & (idx < m)], minlength=m).astype(float)
+    inside = (idx >= 0) & (idx < m)
+    idx, z, v = idx[inside], z[inside], v[inside]
+    n = np.bincount(idx, minlength=m).astype(float)
+    # grouped by bin in one stable sort (a radix sort on 16-bit bin numbers)
+    order = np.argsort(idx.astype(np.int16) if m < 2 ** 15 else idx, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(n)]).astype(int)
+    v_grouped, z_grouped = v[order], z[order]
     for i in np.flatnonzero(n >= 5):
-        sel = idx == i
-        vs = np.sort(v[sel])
+        vs = np.sort(v_grouped[starts[i]:starts[i + 1]])
         k = int(cut * vs.size)
         lo, hi = vs[k], vs[vs.size - 1 - k]
         mean[i] = vs[k:vs.size - k].mean()
-        zm[i] = z[sel].mean()
+        zm[i] = z_grouped[starts[i]:starts[i + 1]].mean()
         se[i] = np.clip(vs, lo, hi).std(ddof=1) / ((1 - 2 * k / vs.size) * math.sqrt(vs.size))
     return zm, mean, se, n
 
@@ -215,10 +229,10 @@ def block_line_cov(z: np.ndarray, v: np.ndarray, t_frame: np.ndarray, b: float, 
     Returns (2 x 2 covariance of (b, a), the effective number of independent blocks G / f).
     """
     block = time_blocks(t_frame, len(z), n_blocks)
-    A = np.stack([z, np.ones_like(z)], 1)
-    e = v - A @ np.array([b, a])
-    bread = np.linalg.inv(A.T @ A)
-    score = np.stack([np.bincount(block, weights=A[:, j] * e, minlength=n_blocks) for j in range(2)], 1)
+    e = v - (b * z + a)
+    s_z = float(np.sum(z))  # A^T A for A = [z, 1], from sums (no BLAS threads for a 2x2 problem)
+    bread = np.linalg.inv(np.array([[float(np.sum(z * z)), s_z], [s_z, float(len(z))]]))
+    score = np.stack([np.bincount(block, weights=w, minlength=n_blocks) for w in (z * e, e)], 1)
     score = score[np.bincount(block, minlength=n_blocks) > 0]
     g = len(score)
     f = np.ones(2)
