@@ -56,6 +56,9 @@ def save_figure(fig, stem: str | Path, formats: tuple[str, ...] = FORMATS) -> li
             if tmp.exists():
                 tmp.unlink()
         written.append(path)
+        # the first save placed the axes (constrained layout); the other formats keep that placement
+        # instead of solving the layout again, which costs more than drawing the figure
+        fig.set_layout_engine("none")
     return written
 
 
