@@ -114,9 +114,11 @@ def bench_e2e(quick: bool) -> tuple[list[dict], list[str]]:
         t_start = run_cli(["run", str(tiny), "--fps", "1000", "--pixel-size", "0.227", "--bead-diameter", "3",
                            "--out", str(Path(tmp) / "tiny.h5")])
         frames = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in files]
-        t0 = time.perf_counter()
-        analyse_slice(iter(frames), frames[0].shape, settings)
-        t_ana = time.perf_counter() - t0
+        t_ana = math.inf
+        for _ in range(1 if quick else 2):  # the best of two, as every other figure here (shared machine)
+            t0 = time.perf_counter()
+            analyse_slice(iter(frames), frames[0].shape, settings)
+            t_ana = min(t_ana, time.perf_counter() - t0)
         tp_err = abs(peer.fit.gamma_dot_per_s / 34.0 - 1)
     rows += [
         {"stage": "end-to-end", "setting": "decode PNGs only (1 core)", "seconds": t_dec, "frames_per_s": n / t_dec,
