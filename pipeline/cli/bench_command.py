@@ -10,7 +10,7 @@ def register(sub, common) -> None:
                        description="Render synthetic movies, then for each stage and each setting that trades time "
                                    "for accuracy print run time against error (Pareto front marked), with trackpy "
                                    "as the reference; write bench.csv, bench.png and bench.txt into DIR.")
-    p.add_argument("--quick", action="store_true", help="small movies (under a minute)")
+    p.add_argument("--quick", action="store_true", help="small movies (under two minutes)")
     p.add_argument("--out", default="bench_out", metavar="DIR",
                    help="folder for bench.csv, bench.png, bench.txt (default bench_out)")
     p.add_argument("--only", nargs="+", metavar="STAGE",

@@ -64,7 +64,7 @@ def run(quick: bool, out: Path, only: list[str] | None = None) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m pipeline.cli.bench")
-    p.add_argument("--quick", action="store_true", help="small movies: under a minute")
+    p.add_argument("--quick", action="store_true", help="small movies: under two minutes")
     p.add_argument("--out", default="bench_out", help="folder for bench.csv, bench.png, bench.txt")
     p.add_argument("--only", nargs="*", choices=list(BENCHES), help="run only these pipeline.cli.bench")
     a = p.parse_args(argv)
