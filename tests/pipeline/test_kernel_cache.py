@@ -2,8 +2,7 @@
 
 Each run is a fresh Python with ``NUMBA_CACHE_DIR`` set to a directory of the test's own, so the
 cache it reads and writes is the test's.  One clean run compiles the kernels once for the module;
-each test starts from a copy of its cache.  The two truncations, each of which compiles every kernel
-again, run at the same time (one core each) in one module fixture.
+each test starts from a copy of its cache.
 """
 from __future__ import annotations
 
@@ -37,26 +36,12 @@ print(json.dumps([f.x_px.tolist(), f.y_px.tolist()]))
 """
 
 
-def start(cache: Path) -> subprocess.Popen:
-    """A fresh Python running SCRIPT on the cache ``cache``, started (not waited for)."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
-    return subprocess.Popen([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-
-
-def finish(proc: subprocess.Popen) -> subprocess.CompletedProcess:
-    """Wait for a run of :func:`start`; it must succeed."""
-    try:
-        stdout, stderr = proc.communicate(timeout=600)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, stderr
-    return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
-
-
 def run(cache: Path) -> subprocess.CompletedProcess:
-    return finish(start(cache))
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    proc = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    return proc
 
 
 def removed(proc: subprocess.CompletedProcess) -> list[str]:
@@ -91,41 +76,17 @@ def test_a_clean_cache_verifies_and_is_loaded(clean, cache):
     assert {p: p.stat().st_mtime_ns for p in data_files(cache)} == before  # loaded, not compiled again
 
 
-def truncate(cache: Path, keep_mtime: bool) -> list[Path]:
-    """Cut every kernel data file of ``cache`` to half its size, its time kept or not; the files cut."""
+@pytest.mark.parametrize("keep_mtime", [False, True])
+def test_truncated_cache_files_are_removed_and_compiled_again(clean, cache, keep_mtime):
+    # truncated in place with its time kept: the record's size tells; with a new time (as any write
+    # leaves it): the file is no longer a whole pickle
     truncated = data_files(cache)
     for p in truncated:
         st = p.stat()
         p.write_bytes(p.read_bytes()[: st.st_size // 2])
         if keep_mtime:
             os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns))
-    return truncated
-
-
-@pytest.fixture(scope="module")
-def truncated_runs(clean, tmp_path_factory) -> dict[bool, tuple[Path, list[Path], subprocess.CompletedProcess]]:
-    """Per ``keep_mtime``: a copy of the clean cache, its files truncated, and the run that found them
-    (both runs at once: each compiles every kernel again)."""
-    caches, files = {}, {}
-    for keep_mtime in (False, True):
-        caches[keep_mtime] = tmp_path_factory.mktemp(f"truncated-{keep_mtime}") / "numba"
-        shutil.copytree(clean[0], caches[keep_mtime])
-        files[keep_mtime] = truncate(caches[keep_mtime], keep_mtime)
-    procs = {k: start(c) for k, c in caches.items()}
-    try:
-        return {k: (caches[k], files[k], finish(p)) for k, p in procs.items()}
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-
-
-@pytest.mark.parametrize("keep_mtime", [False, True])
-def test_truncated_cache_files_are_removed_and_compiled_again(clean, truncated_runs, keep_mtime):
-    # truncated in place with its time kept: the record's size tells; with a new time (as any write
-    # leaves it): the file is no longer a whole pickle
-    cache, truncated, proc = truncated_runs[keep_mtime]
+    proc = run(cache)
     lines = removed(proc)
     assert len(lines) == 1 and f"removed {len(truncated)} file(s)" in lines[0]
     assert ("size differs" if keep_mtime else "truncated") in lines[0]

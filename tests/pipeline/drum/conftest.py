@@ -40,9 +40,9 @@ def view_of():
 
 
 @pytest.fixture(scope="session")
-def right3(drum3_movie):
-    """The right half at 3 rpm: ``render_movie(out)`` with its defaults, the session's ``drum3_movie``."""
-    return drum3_movie
+def right3(tmp_path_factory):
+    """The right half at 3 rpm."""
+    return render_movie(tmp_path_factory.mktemp("right3"))
 
 
 @pytest.fixture(scope="session")

@@ -45,9 +45,9 @@ def R_error(result, truth: dict) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def straight3(right3):
-    """``render_movie(out)`` with its defaults (the session's movie, shared with the axis and interface tests)."""
-    return right3, analyse_drum(load_scene(right3 / "scene.toml", FAST))
+def straight3(tmp_path_factory):
+    out = render_movie(tmp_path_factory.mktemp("straight3"))
+    return out, analyse_drum(load_scene(out / "scene.toml", FAST))
 
 
 @pytest.fixture(scope="module", params=["a", "b"])

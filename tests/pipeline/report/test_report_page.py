@@ -1,8 +1,8 @@
 """``drumflow report`` on outputs made here: every figure written, legible, and drawn from the right numbers.
 
 The campaign (module fixture): two rendered slice movies (3 and 6 rpm, 40 and 30 frames) through
-``run_scene``; a rendered half-drum movie (straight chord, 3 rpm, p = 14 1/s, 50 frames: the session's
-``drum3_movie``) through the drum stage; their closure table (``drumflow fit``); a steady drum solved from that table at 3 rpm
+``run_scene``; a rendered half-drum movie (straight chord, 3 rpm, p = 14 1/s, 50 frames) through the
+drum stage; their closure table (``drumflow fit``); a steady drum solved from that table at 3 rpm
 (``drumflow solve``, with /comparison); the plane and heap examples of configs/ made small with
 --set; and a porthole curve (``closures.porthole.curve_for(3, 7)`` written as ``drumflow porthole
 --out`` does).
@@ -35,6 +35,7 @@ from pipeline.errors import InputError
 from pipeline.store.writer import atomic_h5, write_root_attrs
 from pipeline.report.report_page import HTML_NAME, build_report, force_points, load_runs, plan_figures
 from pipeline.config.scene import load_scene
+from synthetic.drum_movie import render as render_drum
 
 CONFIGS = Path(__file__).resolve().parents[3] / "configs"
 SLICE = {"scene": {"kind": "slice", "frames": "frames", "fps": 1000.0, "pixel_size_mm": 0.227},
@@ -68,10 +69,11 @@ def make_slice(root: Path, omega: float, R_mm: float, n_frames: int, seed: int) 
     return out
 
 
-def make_drum(root: Path, movie: Path) -> Path:
-    """The drum stage on ``movie`` (the session's ``drum3_movie``, rendered with p = P_RENDER)."""
-    with h5py.File(movie / "truth.h5", "r") as f:
-        assert f["truth"].attrs["p_per_s"] == P_RENDER and f["truth"].attrs["n_frames"] == 50
+def make_drum(root: Path) -> Path:
+    movie = root / "drum_movie"
+    render_drum({"scene": {"kind": "drum", "fps": 250.0, "pixel_size_mm": 0.468}, "beads": {"diameter_mm": 3.0},
+                 "drum": {"diameter_mm": 450.0, "omega_rpm": 3.0},
+                 "render": {"n_frames": 50, "p_per_s": P_RENDER}}, movie)
     out = root / "drum3.h5"
     run_scene(load_scene(movie / "scene.toml", ["interfaces.bursts=2", "closure.n_boot=200"]), out)
     return out
@@ -93,10 +95,10 @@ def make_porthole(root: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def campaign(tmp_path_factory, drum3_movie) -> dict[str, Path]:
+def campaign(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("report")
     files = {"slice3": make_slice(root, 3.0, 10.0, 40, 7), "slice6": make_slice(root, 6.0, 14.0, 30, 8),
-             "drum3": make_drum(root, drum3_movie)}
+             "drum3": make_drum(root)}
     files["table"] = root / "table.h5"
     assert cli(["fit", str(files["slice3"]), str(files["slice6"]), str(files["drum3"]), "--out",
                 str(files["table"]), "-q"]) == 0
@@ -113,26 +115,10 @@ def campaign(tmp_path_factory, drum3_movie) -> dict[str, Path]:
     return files
 
 
-@pytest.fixture(scope="module", autouse=True)
-def report_drawing(campaign, tmp_path_factory):
-    """The full report (``build_report`` on the whole campaign), drawn in another process as soon as
-    the campaign exists, while the tests that need only the campaign run (the tests of the report
-    itself come last in this module): its folder and the pending list of files written."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    out = tmp_path_factory.mktemp("full") / "report"
-    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
-    try:
-        yield out, pool.submit(build_report, list(campaign.values()), out)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
 @pytest.fixture(scope="module")
-def report(report_drawing) -> tuple[Path, list[Path]]:
-    out, written = report_drawing
-    return out, written.result(timeout=600)
+def report(campaign, tmp_path_factory) -> tuple[Path, list[Path]]:
+    out = tmp_path_factory.mktemp("full") / "report"
+    return out, build_report(list(campaign.values()), out)
 
 
 # --------------------------------------------------------------------------------------------
@@ -186,6 +172,38 @@ def figure_of(runs, name: str):
 
 # --------------------------------------------------------------------------------------------
 # the tests
+
+
+def test_every_figure_is_written_and_loads(report):
+    out, written = report
+    assert {p.stem for p in written if p.suffix == ".png"} == FULL
+    assert written[-1] == out / HTML_NAME and len(written) == 2 * len(FULL) + 1
+    for name in FULL:
+        img = imread(out / f"{name}.png")
+        assert img.ndim == 3 and img.shape[2] in (3, 4), name
+        assert 400 <= img.shape[0] <= 2000 and 500 <= img.shape[1] <= 3000, (name, img.shape)
+        assert img.std() > 0.05, f"{name}: blank image"
+        svg = (out / f"{name}.svg").read_text()
+        assert "<svg" in svg[:1000] and "</svg>" in svg[-100:], name
+    assert not list(out.glob(".*tmp*"))
+
+
+def test_html_embeds_every_figure_and_the_tables(report, campaign):
+    out, _ = report
+    page = (out / HTML_NAME).read_text()
+    embedded = re.findall(r'<img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
+    assert len(embedded) == len(FULL)
+    first = re.search(r'<figure id="fig4_velocity_slice3"><img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
+    assert base64.b64decode(first.group(1)) == (out / "fig4_velocity_slice3.png").read_bytes()
+    assert not re.search(r'(src|href)="(?!data:)', page), "the page must not refer to other files"
+    with h5py.File(campaign["table"], "r") as f:
+        p_a = float(f["closures"].attrs["p_a_per_s"])
+    with h5py.File(campaign["slice3"], "r") as f:
+        g = float(f["slice"].attrs["gamma_dot_per_s"])
+    assert f"{p_a:.4g}" in page and f"{g:.4g}" in page      # the closure table and the slice's fit
+    for heading in ("Closure tables", "Slices", "Drum runs", "Solver runs", "Porthole curves"):
+        assert f"<h2>{heading}</h2>" in page
+    assert "read from porthole.h5" in page and "computed here" not in page
 
 
 def test_figures_are_legible(campaign):
@@ -292,13 +310,13 @@ def test_bad_input_is_one_line_and_status_2(case, message, campaign, tmp_path, c
         build_report([campaign["slice3"], bad], out)
 
 
-def test_a_drum_run_without_gamma_dot_is_reported(campaign, drum3_movie, tmp_path, capsys):
+def test_a_drum_run_without_gamma_dot_is_reported(campaign, tmp_path, capsys):
     # the campaign's drum movie run without closure.gamma_dot_per_s: p only (mu, eta absent,
     # /closures attr needs_gamma_dot); figs. 9 and 10 need gamma_dot and are left out, and the
     # page says so in one line; the drum table shows p with its systematic
     from pipeline.config.schema import read_toml
 
-    movie = drum3_movie
+    movie = campaign["drum3"].parent / "drum_movie"
     doc = read_toml(movie / "scene.toml")
     doc.pop("closure")
     (movie / "scene_no_gamma_dot.toml").write_text(dump_toml(doc))
@@ -324,39 +342,3 @@ def test_a_drum_run_without_gamma_dot_is_reported(campaign, drum3_movie, tmp_pat
     build_report([table], tmp_path / "table_report")
     html_text = (tmp_path / "table_report" / HTML_NAME).read_text()
     assert "<th>systematic</th>" in html_text and f"{a['p_a_per_s_sys']:.2g}" in html_text
-
-
-# --------------------------------------------------------------------------------------------
-# the tests of the full report, last: it is drawn meanwhile (fixture report_drawing)
-
-
-def test_every_figure_is_written_and_loads(report):
-    out, written = report
-    assert {p.stem for p in written if p.suffix == ".png"} == FULL
-    assert written[-1] == out / HTML_NAME and len(written) == 2 * len(FULL) + 1
-    for name in FULL:
-        img = imread(out / f"{name}.png")
-        assert img.ndim == 3 and img.shape[2] in (3, 4), name
-        assert 400 <= img.shape[0] <= 2000 and 500 <= img.shape[1] <= 3000, (name, img.shape)
-        assert img.std() > 0.05, f"{name}: blank image"
-        svg = (out / f"{name}.svg").read_text()
-        assert "<svg" in svg[:1000] and "</svg>" in svg[-100:], name
-    assert not list(out.glob(".*tmp*"))
-
-
-def test_html_embeds_every_figure_and_the_tables(report, campaign):
-    out, _ = report
-    page = (out / HTML_NAME).read_text()
-    embedded = re.findall(r'<img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
-    assert len(embedded) == len(FULL)
-    first = re.search(r'<figure id="fig4_velocity_slice3"><img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
-    assert base64.b64decode(first.group(1)) == (out / "fig4_velocity_slice3.png").read_bytes()
-    assert not re.search(r'(src|href)="(?!data:)', page), "the page must not refer to other files"
-    with h5py.File(campaign["table"], "r") as f:
-        p_a = float(f["closures"].attrs["p_a_per_s"])
-    with h5py.File(campaign["slice3"], "r") as f:
-        g = float(f["slice"].attrs["gamma_dot_per_s"])
-    assert f"{p_a:.4g}" in page and f"{g:.4g}" in page      # the closure table and the slice's fit
-    for heading in ("Closure tables", "Slices", "Drum runs", "Solver runs", "Porthole curves"):
-        assert f"<h2>{heading}</h2>" in page
-    assert "read from porthole.h5" in page and "computed here" not in page

@@ -115,46 +115,21 @@ def assert_no_line_twice(text):
     assert len(lines) == len(set(lines)), text
 
 
-def start_cold(args, cache_parent):
-    """A ``drumflow`` process whose numba cache is empty (``cache_parent/numba-cache``), started."""
+@pytest.mark.slow
+def test_two_runs_at_once_on_a_cold_numba_cache_both_succeed_and_print_nothing_twice(campaign, tmp_path):
+    """Two processes compiling the same kernels into an empty cache at the same time (numba writes
+    each cache file under a temporary name, then renames it)."""
     import subprocess
     import sys
 
-    return subprocess.Popen([sys.executable, "-m", "pipeline.cli.main", *args], env=cold_cache_env(cache_parent),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-@pytest.fixture(scope="module")
-def cold_runs(campaign, tmp_path_factory):
-    """The processes of the two cold-cache checks, all started at once: two ``drumflow run`` of the
-    movie into one empty cache, and a ``drumflow batch --workers 2`` of two scenes into another (each
-    compiles the kernels; the three compilations share the two cores).  Per check: its folder and
-    each process's (status, stdout, stderr)."""
-    two_runs, batch = tmp_path_factory.mktemp("cold-runs"), tmp_path_factory.mktemp("cold-batch")
     scene = campaign.parent / "movie" / "scene.toml"
-    camp = batch / "two.toml"
-    camp.write_text(f'[campaign]\ntemplate = "{scene}"\n[sweep]\n"track.window" = [8, 10]\n')
-    procs = {"runs": [start_cold(["run", str(scene), "--out", str(two_runs / f"run{k}.h5")], two_runs)
-                      for k in range(2)],
-             "batch": [start_cold(["batch", str(camp), "--out-dir", str(batch / "out"), "--workers", "2"], batch)]}
-    try:
-        done = {name: [(p, *p.communicate(timeout=600)) for p in ps] for name, ps in procs.items()}
-    finally:
-        for p in procs["runs"] + procs["batch"]:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-    return {"runs": (two_runs, [(p.returncode, out, err) for p, out, err in done["runs"]]),
-            "batch": (batch, [(p.returncode, out, err) for p, out, err in done["batch"]])}
-
-
-@pytest.mark.slow
-def test_two_runs_at_once_on_a_cold_numba_cache_both_succeed_and_print_nothing_twice(cold_runs):
-    """Two processes compiling the same kernels into an empty cache at the same time (numba writes
-    each cache file under a temporary name, then renames it)."""
-    tmp_path, results = cold_runs["runs"]
-    for returncode, out, err in results:
-        assert returncode == 0, err
+    env = cold_cache_env(tmp_path)
+    procs = [subprocess.Popen([sys.executable, "-m", "pipeline.cli.main", "run", str(scene), "--out",
+                               str(tmp_path / f"run{k}.h5")], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for k in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, err
         assert "Traceback" not in err and "warning" not in err.lower()
         assert_no_line_twice(out + err)
     assert fitted(tmp_path / "run0.h5")[0] == fitted(tmp_path / "run1.h5")[0]
@@ -162,8 +137,16 @@ def test_two_runs_at_once_on_a_cold_numba_cache_both_succeed_and_print_nothing_t
 
 
 @pytest.mark.slow
-def test_batch_on_processes_on_a_cold_numba_cache_works_and_prints_nothing_twice(cold_runs):
-    _, ((returncode, stdout, stderr),) = cold_runs["batch"]
-    assert returncode == 0, stderr
-    assert "2 done, 0 skipped, 0 failed" in stdout and "Traceback" not in stderr
-    assert_no_line_twice(stdout + stderr)
+def test_batch_on_processes_on_a_cold_numba_cache_works_and_prints_nothing_twice(campaign, tmp_path):
+    import subprocess
+    import sys
+
+    camp = tmp_path / "two.toml"
+    camp.write_text(f'[campaign]\ntemplate = "{campaign.parent / "movie" / "scene.toml"}"\n'
+                    '[sweep]\n"track.window" = [8, 10]\n')
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli.main", "batch", str(camp), "--out-dir",
+                           str(tmp_path / "out"), "--workers", "2"], env=cold_cache_env(tmp_path),
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "2 done, 0 skipped, 0 failed" in proc.stdout and "Traceback" not in proc.stderr
+    assert_no_line_twice(proc.stdout + proc.stderr)

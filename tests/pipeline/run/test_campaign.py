@@ -1,7 +1,5 @@
 """A rendered campaign (slice and half-drum movies at several Omega) through batch, fit and solve:
 identical results sequentially, on processes and on dask; the fit recovers the rendered closure."""
-from functools import partial
-
 import h5py
 import numpy as np
 import pytest
@@ -15,32 +13,22 @@ RPM = (3.0, 6.0)
 
 
 @pytest.fixture(scope="module")
-def campaign(tmp_path_factory, in_parallel):
-    """The campaign file of a slice and a half-drum movie at each of RPM (rendered two at a time)."""
+def campaign(tmp_path_factory):
     root = tmp_path_factory.mktemp("campaign")
-    renders, lines = [], []
+    lines = []
     for omega in RPM:
         sdoc, ddoc = campaign_docs(omega)
         sdoc["render"]["n_frames"] = 120
         ddoc["render"]["n_frames"] = 150
         ddoc["interfaces"]["bursts"] = 6
         tag = f"{omega:g}rpm"
-        renders += [partial(render_doc, sdoc, root / f"slice_{tag}"), partial(render_doc, ddoc, root / f"drum_{tag}")]
-        lines += [f'[[scenes]]\nconfig = "slice_{tag}/scene.toml"\nname = "slice_{tag}"\n',
-                  f'[[scenes]]\nconfig = "drum_{tag}/scene.toml"\nname = "drum_{tag}"\n']
-    scenes = in_parallel(renders)
-    assert [str(s.relative_to(root)) for s in scenes] == [f"{k}_{omega:g}rpm/scene.toml" for omega in RPM
-                                                           for k in ("slice", "drum")]
+        s = render_doc(sdoc, root / f"slice_{tag}")
+        d = render_doc(ddoc, root / f"drum_{tag}")
+        lines += [f'[[scenes]]\nconfig = "{s.relative_to(root)}"\nname = "slice_{tag}"\n',
+                  f'[[scenes]]\nconfig = "{d.relative_to(root)}"\nname = "drum_{tag}"\n']
     path = root / "campaign.toml"
     path.write_text("".join(lines))
     return path
-
-
-@pytest.fixture(scope="module")
-def sequential(campaign, tmp_path_factory):
-    """The campaign run in sequence, once for the module: its folder and its outcomes."""
-    out = tmp_path_factory.mktemp("seq")
-    return out, run_batch(jobs_from([campaign], out))
 
 
 def fingerprint(path):
@@ -53,11 +41,11 @@ def fingerprint(path):
 
 
 @pytest.mark.slow  # a campaign run three ways: in sequence, on processes, on a local dask cluster
-def test_sequential_processes_and_dask_agree(campaign, sequential, tmp_path):
+def test_sequential_processes_and_dask_agree(campaign, tmp_path):
     import distributed
 
-    seq_dir, runs = sequential[0], {}
-    runs["seq"] = sequential[1]
+    runs = {}
+    runs["seq"] = run_batch(jobs_from([campaign], tmp_path / "seq"))
     runs["proc"] = run_batch(jobs_from([campaign], tmp_path / "proc"), workers=2)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
         runs["dask"] = run_batch(jobs_from([campaign], tmp_path / "dask"), scheduler=cl.scheduler_address)
@@ -65,17 +53,17 @@ def test_sequential_processes_and_dask_agree(campaign, sequential, tmp_path):
         assert [o.status for o in outcomes] == ["done"] * 4, (mode, outcomes)
     for o in runs["seq"]:
         name = o.out.split("/")[-1]
-        a, da = fingerprint(seq_dir / name)
+        a, da = fingerprint(tmp_path / "seq" / name)
         for mode in ("proc", "dask"):
             b, db = fingerprint(tmp_path / mode / name)
             assert a.keys() == b.keys() and np.array_equal(da, db, equal_nan=True), (mode, name)
             assert np.array_equal([a[k] for k in a], [b[k] for k in a], equal_nan=True), (mode, name)
 
 
-def test_fit_recovers_the_rendered_closure(sequential):
+def test_fit_recovers_the_rendered_closure(campaign, tmp_path):
     from pipeline.store.closure_table import closure_table
 
-    outcomes = sequential[1]
+    outcomes = run_batch(jobs_from([campaign], tmp_path / "out"))
     table = closure_table([o.out for o in outcomes])
     s = table.scalars
     g = s["gamma_dot_per_s"]

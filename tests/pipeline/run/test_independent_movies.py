@@ -1,6 +1,4 @@
 """The slice and drum stages on movies made independently of our renderer (synthetic/independent.py)."""
-from functools import partial
-
 import pytest
 
 from pipeline.run.scene_runner import run_scene
@@ -17,23 +15,12 @@ SLICE_MOVIES = {
 }
 
 
-@pytest.fixture(scope="module")
-def slice_scores(tmp_path_factory, in_parallel):
-    """Each movie of SLICE_MOVIES rendered (the renders side by side, one process each: a render is
-    single-threaded) and run end to end (a run locates in two threads): its score against the
-    renderer's truth, by name."""
-    roots = {name: tmp_path_factory.mktemp("independent") for name in SLICE_MOVIES}
-    movies = dict(zip(roots, in_parallel([partial(ind.render_independent_slice, roots[name] / "slice",
-                                                  **SLICE_MOVIES[name]) for name in roots])))
-    for name in roots:
-        run_scene(load_scene(movies[name] / "scene.toml"), roots[name] / "slice.h5")
-    return {name: ind.score_slice_run(pipeline.load_results(roots[name] / "slice.h5"), movies[name] / "truth.h5")
-            for name in roots}
-
-
-@pytest.fixture(params=list(SLICE_MOVIES))
-def slice_score(request, slice_scores):
-    return slice_scores[request.param]
+@pytest.fixture(scope="module", params=list(SLICE_MOVIES))
+def slice_score(request, tmp_path_factory):
+    root = tmp_path_factory.mktemp("independent")
+    movie = ind.render_independent_slice(root / "slice", **SLICE_MOVIES[request.param])
+    run_scene(load_scene(movie / "scene.toml"), root / "slice.h5")
+    return ind.score_slice_run(pipeline.load_results(root / "slice.h5"), movie / "truth.h5")
 
 
 def test_slice_on_an_independent_movie(slice_score):

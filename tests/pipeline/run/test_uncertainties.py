@@ -1,6 +1,5 @@
 """Intervals and systematics against known truth: the renderers' parameters and an exact drum profile."""
 import dataclasses
-from functools import partial
 
 import numpy as np
 import pytest
@@ -50,11 +49,10 @@ def test_truth_within_ci95_plus_sys_over_seeds():
     assert abs(rows["lambda_creep_mm"]["bias"]) < 0.05
 
 
-@pytest.mark.slow  # three independently rendered movies (two at a time)
-def test_lambda_on_an_independent_thick_layer(in_parallel):
+@pytest.mark.slow  # three independently rendered movies
+def test_lambda_on_an_independent_thick_layer():
     # truth: render_independent_slice's parameters (R 20 mm at 38 deg, lambda 7.6 mm, v_c 8 mm/s)
-    fits = [r["fit"] for r in in_parallel([partial(run_independent, dict(INDEP_THICK, width_px=320), seed, 50)
-                                           for seed in range(3)])]
+    fits = [run_independent(dict(INDEP_THICK, width_px=320), seed, 50)["fit"] for seed in range(3)]
     lam = np.mean([f["lambda_creep_mm"][0] for f in fits])
     gdot = np.mean([f["gamma_dot_per_s"][0] for f in fits])
     assert abs(lam / INDEP_THICK["lambda_creep_mm"] - 1) < 0.10
