@@ -42,7 +42,8 @@ def save_figure(fig, stem: str | Path, formats: tuple[str, ...] = FORMATS) -> li
     """Write ``fig`` as ``stem.png``, ``stem.svg`` ...; each file appears complete or not at all.
 
     Each file is drawn into a temporary file beside it and renamed onto it (an existing file of
-    that name is replaced).  Returns the paths written, in the order of ``formats``.
+    that name is replaced).  The first format's layout is kept for the others, so ``fig``'s layout
+    engine is off after the call.  Returns the paths written, in the order of ``formats``.
     """
     stem = Path(stem)
     written = []

@@ -91,18 +91,23 @@ def line_fit(z: np.ndarray, v: np.ndarray) -> tuple[float, float, np.ndarray, in
     """
     if len(z) < 2 or np.ptp(z) <= 0:  # two points fix a line: first_interface fits two layer means of a thin layer
         raise ValueError(f"a straight line needs at least 2 tracks at different heights, got {len(z)}")
-    n = len(z)
     z_mean, v_mean = float(z.mean()), float(v.mean())
     dz = z - z_mean
-    szz = float(np.sum(dz * dz))  # sums of products, not BLAS dots: no BLAS threads for a 2x2 problem
-    b = float(np.sum(dz * (v - v_mean))) / szz
+    b = float(np.sum(dz * (v - v_mean))) / float(np.sum(dz * dz))  # sums of products: no BLAS threads
     a = v_mean - b * z_mean
-    dof = max(n - 2, 1)
+    dof = max(len(z) - 2, 1)
     resid = v - (b * z + a)
     s2 = float(np.sum(resid * resid)) / dof
-    # inverse of A^T A for A = [z, 1]: [[1, -z_mean], [-z_mean, sum z^2 / n]] / szz
-    cov = s2 / szz * np.array([[1.0, -z_mean], [-z_mean, szz / n + z_mean * z_mean]])
-    return float(b), float(a), cov, dof
+    return float(b), float(a), s2 * line_normal_inverse(z), dof
+
+
+def line_normal_inverse(z: np.ndarray) -> np.ndarray:
+    """(A^T A)^-1 for the design A = [z, 1] of :func:`line_fit` (2 x 2), in closed form from the
+    centred heights: [[1, -m], [-m, S / n + m^2]] / S with m the mean of z and S = sum (z - m)^2."""
+    m = float(z.mean())
+    dz = z - m
+    S = float(np.sum(dz * dz))
+    return np.array([[1.0, -m], [-m, S / len(z) + m * m]]) / S
 
 
 def binned_means(z: np.ndarray, v: np.ndarray, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -230,8 +235,7 @@ def block_line_cov(z: np.ndarray, v: np.ndarray, t_frame: np.ndarray, b: float, 
     """
     block = time_blocks(t_frame, len(z), n_blocks)
     e = v - (b * z + a)
-    s_z = float(np.sum(z))  # A^T A for A = [z, 1], from sums (no BLAS threads for a 2x2 problem)
-    bread = np.linalg.inv(np.array([[float(np.sum(z * z)), s_z], [s_z, float(len(z))]]))
+    bread = line_normal_inverse(z)
     score = np.stack([np.bincount(block, weights=w, minlength=n_blocks) for w in (z * e, e)], 1)
     score = score[np.bincount(block, minlength=n_blocks) > 0]
     g = len(score)
