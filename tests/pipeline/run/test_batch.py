@@ -61,12 +61,10 @@ def test_sequential_and_processes_agree_skip_and_report(campaign, tmp_path, caps
     assert "2 done, 0 skipped, 1 failed" in capsys.readouterr().out
 
 
-def test_dask_local_cluster_gives_identical_results(campaign, tmp_path):
-    import distributed
+def test_dask_local_cluster_gives_identical_results(campaign, tmp_path, dask_cluster):
     jobs = [j for j in jobs_from([campaign], tmp_path / "dask") if j.name != "bad"]
     seq = run_batch([j for j in jobs_from([campaign], tmp_path / "seq") if j.name != "bad"])
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
-        outcomes = run_batch(jobs, scheduler=cl.scheduler_address)
+    outcomes = run_batch(jobs, scheduler=dask_cluster(workers=2).address)
     assert [o.status for o in outcomes] == ["done", "done"] and [o.status for o in seq] == ["done", "done"]
     for j in jobs:
         name = j.out.split("/")[-1]

@@ -41,14 +41,11 @@ def fingerprint(path):
 
 
 @pytest.mark.slow  # a campaign run three ways: in sequence, on processes, on a local dask cluster
-def test_sequential_processes_and_dask_agree(campaign, tmp_path):
-    import distributed
-
+def test_sequential_processes_and_dask_agree(campaign, tmp_path, dask_cluster):
     runs = {}
     runs["seq"] = run_batch(jobs_from([campaign], tmp_path / "seq"))
     runs["proc"] = run_batch(jobs_from([campaign], tmp_path / "proc"), workers=2)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
-        runs["dask"] = run_batch(jobs_from([campaign], tmp_path / "dask"), scheduler=cl.scheduler_address)
+    runs["dask"] = run_batch(jobs_from([campaign], tmp_path / "dask"), scheduler=dask_cluster(workers=2).address)
     for mode, outcomes in runs.items():
         assert [o.status for o in outcomes] == ["done"] * 4, (mode, outcomes)
     for o in runs["seq"]:

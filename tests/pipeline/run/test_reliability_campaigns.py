@@ -284,11 +284,12 @@ def test_sigterm_and_sighup_stop_run_and_leave_no_temp_file(movie, tmp_path, mon
 
 # -- dask ---------------------------------------------------------------------------------------
 
-def test_a_scheduler_with_a_bad_address_is_one_line(tmp_path, capsys):
+def test_a_scheduler_with_a_bad_address_is_one_line(tmp_path, drumflow_command):
     (tmp_path / "s.toml").write_text(SCENE_TOML)
-    assert main(["batch", str(tmp_path / "s.toml"), "--out-dir", str(tmp_path / "out"),
-                 "--scheduler", "garbage://x"]) == 2
-    assert "garbage://x" in error_line(capsys)
+    done = drumflow_command("batch", tmp_path / "s.toml", "--out-dir", tmp_path / "out", "--scheduler", "garbage://x")
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "garbage://x" in lines[0] and "Traceback" not in done.stderr
 
 
 @pytest.mark.parametrize("flags, words", [
@@ -303,47 +304,36 @@ def test_bad_dask_options_are_one_line(tmp_path, capsys, flags, words):
     assert words in error_line(capsys)
 
 
-def test_dask_with_no_worker_gives_up_after_the_timeout(movie, tmp_path, capsys):
-    import distributed
-
-    with distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster:
-        t0 = time.monotonic()
-        status = main(["batch", str(movie), "--out-dir", str(tmp_path / "out"), "--scheduler",
-                       cluster.scheduler_address, "--timeout", "1", "-q"])
-        elapsed = time.monotonic() - t0
-    assert status == 1 and elapsed < 30
-    text = capsys.readouterr().out
-    assert "failed   scene" in text and "no worker for 1 s" in text
+def test_dask_with_no_worker_gives_up_after_the_timeout(movie, tmp_path, dask_cluster, drumflow_command):
+    cluster = dask_cluster(workers=0)
+    t0 = time.monotonic()
+    done = drumflow_command("batch", movie, "--out-dir", tmp_path / "out", "--scheduler", cluster.address,
+                            "--timeout", "1", "-q")
+    elapsed = time.monotonic() - t0
+    assert done.returncode == 1 and elapsed < 30, done.stderr
+    assert "failed   scene" in done.stdout and "no worker for 1 s" in done.stdout
     assert not list((tmp_path / "out").iterdir())
 
 
-def test_a_scheduler_lost_mid_campaign_fails_the_scenes_not_done_and_keeps_the_rest(movie, tmp_path, capsys):
-    import threading
-
-    import distributed
-
+def test_a_scheduler_lost_mid_campaign_fails_the_scenes_not_done_and_keeps_the_rest(movie, tmp_path, dask_cluster):
     out = tmp_path / "out"
     camp = sweep_file(tmp_path / "four.toml", movie, (6, 8, 10, 12))
-    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None)
+    cluster = dask_cluster(workers=1)
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli.main", "batch", str(camp), "--out-dir", str(out),
+                             "--scheduler", cluster.address, "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
     try:
-        def kill_after_the_first_output():
-            deadline = time.time() + 120
-            while time.time() < deadline and not list(out.glob("*.h5")):
-                time.sleep(0.01)
-            cluster.sync(cluster.scheduler.close)
-
-        killer = threading.Thread(target=kill_after_the_first_output, daemon=True)
-        killer.start()
-        status = main(["batch", str(camp), "--out-dir", str(out), "--scheduler", cluster.scheduler_address, "-q"])
-        killer.join(30)
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not list(out.glob("*.h5")) and proc.poll() is None:
+            time.sleep(0.01)
+        cluster.kill_scheduler()
+        text, err = proc.communicate(timeout=60)
     finally:
-        with contextlib.suppress(Exception):  # its worker waits for the scheduler gone: do not wait for it
-            cluster.close(timeout=2)
-    captured = capsys.readouterr()
-    text = captured.out
-    assert status == 1, text
-    assert "Traceback" not in captured.err
-    assert "connection to the dask scheduler was lost" in text and "Traceback" not in text
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, (text, err)
+    assert "Traceback" not in err and "Traceback" not in text
+    assert "connection to the dask scheduler was lost" in text
     done = list(out.glob("*.h5"))
     assert 1 <= len(done) < 4 and f"{len(done)} done, 0 skipped, {4 - len(done)} failed" in text
     for path in done:
@@ -362,23 +352,17 @@ def self_signed_certificate(tmp_path):
     return cert, key
 
 
-def test_a_tls_scheduler_takes_the_client_certificates(movie, tmp_path, capsys):
-    import distributed
-    from distributed.security import Security
-
+def test_a_tls_scheduler_takes_the_client_certificates(movie, tmp_path, dask_cluster, drumflow_command):
     cert, key = self_signed_certificate(tmp_path)
-    roles = {f"tls_{r}_{part}": str(p) for r in ("scheduler", "worker", "client") for part, p in (("cert", cert), ("key", key))}
-    security = Security(tls_ca_file=str(cert), require_encryption=True, **roles)
     out = tmp_path / "out"
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tls://",
-                                  security=security, dashboard_address=None) as cluster:
-        address = cluster.scheduler_address
-        assert address.startswith("tls://")
-        assert main(["batch", str(movie), "--out-dir", str(out), "--scheduler", address, "-q"]) == 2
-        assert address in error_line(capsys)
-        assert main(["batch", str(movie), "--out-dir", str(out), "--scheduler", address, "--tls-ca-file", str(cert),
-                     "--tls-cert", str(cert), "--tls-key", str(key), "-q"]) == 0
-    assert "1 done" in capsys.readouterr().out
+    cluster = dask_cluster(workers=1, tls=(cert, key))
+    assert cluster.address.startswith("tls://")
+    refused = drumflow_command("batch", movie, "--out-dir", out, "--scheduler", cluster.address, "-q")
+    lines = refused.stderr.strip().splitlines()
+    assert refused.returncode == 2 and len(lines) == 1 and cluster.address in lines[0], refused.stderr
+    done = drumflow_command("batch", movie, "--out-dir", out, "--scheduler", cluster.address, "--tls-ca-file", cert,
+                            "--tls-cert", cert, "--tls-key", key, "-q")
+    assert done.returncode == 0 and "1 done" in done.stdout, done.stderr
     with h5py.File(out / "scene.h5") as f:
         assert "slice" in f
 
@@ -423,14 +407,17 @@ def test_a_result_that_does_not_verify_is_a_failed_scene_and_is_not_written(movi
     assert not list((tmp_path / "out").iterdir())
 
 
-def test_the_dask_path_checks_the_result_too(movie, good_result, tmp_path, monkeypatch):
-    import distributed
-
-    payload = DAMAGES["another config"](good_result)
-    monkeypatch.setattr(cp, "compute", lambda job: ("done", payload, ""))
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster:
-        outcomes = run_batch(jobs_from([movie], tmp_path / "out"), scheduler=cluster.scheduler_address)
+def test_the_dask_path_checks_the_result_too(movie, good_result, tmp_path, dask_cluster):
+    """The worker computes a result of another config: the batch's check refuses it. The worker
+    gets that ``compute`` from a preload, since the batch sends ``campaign.compute`` by name."""
+    payload = tmp_path / "payload.h5"
+    payload.write_bytes(DAMAGES["another config"](good_result))
+    preload = tmp_path / "another_config.py"
+    preload.write_text("from pathlib import Path\n\nimport pipeline.run.campaign as cp\n\n"
+                       f"PAYLOAD = Path({str(payload)!r}).read_bytes()\n"
+                       "cp.compute = lambda job: ('done', PAYLOAD, '')\n")
+    cluster = dask_cluster(workers=1, preload=preload)
+    outcomes = run_batch(jobs_from([movie], tmp_path / "out"), scheduler=cluster.address)
     assert [o.status for o in outcomes] == ["failed"] and "config_hash" in outcomes[0].reason
     assert not list((tmp_path / "out").iterdir())
 
