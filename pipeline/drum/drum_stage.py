@@ -34,6 +34,7 @@ from pipeline.frames.readahead import ReadAhead
 from pipeline.frames import open_frames
 from pipeline.store.writer import write
 from pipeline.drum.axis import ViewGeometry, check_axis, find_axis, frame_stats
+from pipeline.drum.bead_velocity import bead_velocities, move_interface, velocity_zero_offsets
 from pipeline.drum.interfaces import ExtractSettings, Profiles, extract_interfaces, extrapolate_lag, fit_lag_bias, frames_used, lag_bias_rms_mm, restore_highlight_offset, stitch
 from pipeline.config.scene import Scene, scene_views
 
@@ -51,6 +52,8 @@ class ViewResult:
     n_frames: int
     threshold: float
     highlight_radius_px: float
+    velocity_tracks: int = 0
+    velocity_blocks: tuple[np.ndarray, np.ndarray] = (np.empty(0), np.empty(0))
 
 
 @dataclass(frozen=True)
@@ -195,7 +198,20 @@ def analyse_view(path: Path, centre_px, label: str, scene: Scene, omega_rpm: flo
         finally:
             if checked is not None:
                 checked.result()  # raises the check's refusal, before any error of the pass
-    info = ViewResult(str(path), centre, centre_px is None, len(src), prof.threshold, prof.highlight_radius_px)
+    tracks, blocks = 0, (np.empty(0), np.empty(0))
+    if scene.interfaces.velocity_pairs > 0:
+        vel = bead_velocities(source, geom, bead_px, frames_used(len(source), settings), scene.interfaces.velocity_pairs)
+        blocks = velocity_zero_offsets(vel, prof, 1.0 if omega_rpm > 0 else -1.0,
+                                       scene.interfaces.velocity_block_d * scene.beads.diameter_mm, bead_px)
+        tracks = len(vel)
+        if blocks[0].size == 0:
+            log.warning("%s: no velocity profile of the layer from %d tracked beads: H is the flagged "
+                        "region's lower edge", label, tracks)
+        else:
+            log.info("%s: H moved to the zero of the velocity profile by %+.2f to %+.2f mm (%d blocks, %d "
+                     "tracked beads)", label, blocks[1].min(), blocks[1].max(), blocks[0].size, tracks)
+    info = ViewResult(str(path), centre, centre_px is None, len(src), prof.threshold, prof.highlight_radius_px,
+                      tracks, blocks)
     return prof, info
 
 
@@ -244,7 +260,10 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
         prof, info = analyse_view(path, centre, label, scene, omega_rpm, progress, early)
         views.append(prof)
         infos.append(info)
-    prof = stitch(views, scene.scene.pixel_size_mm)
+    # H at the zero of each view's velocity profile; the lag check below works on the flagged
+    # region's H (its lag difference), so the views keep it
+    prof = stitch([move_interface(v, *info.velocity_blocks) for v, info in zip(views, infos)],
+                  scene.scene.pixel_size_mm)
     timing["interfaces"] = time.perf_counter() - t0
     from closures.fitting import fit_drum, flow_rate_exact
     from closures.geometry import curvilinear
@@ -353,15 +372,22 @@ def write_drum(f: h5py.File, result: DrumResult) -> list[str]:
     g.attrs["n_views"] = len(result.views)
     g.attrs["lag_frames"] = p.lag_frames
     g.attrs["lag2_frames"] = p.lag2_frames  # 0: no second lag (no zero-lag check)
-    g.attrs["H_lag_bias_rms_mm"] = lag_bias_rms_mm(p)
+    flagged = p.H_flags_mm if p.H_flags_mm is not None else p.H_mm  # the H the lag check works on
+    g.attrs["H_method"] = "velocity zero" if p.H_flags_mm is not None else "flagged region"
+    if p.H_flags_mm is not None:
+        write(g, "H_flags_mm", p.H_flags_mm, "mm")
+    g.attrs["H_lag_bias_rms_mm"] = lag_bias_rms_mm(dataclasses.replace(p, H_mm=flagged))
     if p.H_lag2_mm is not None:
-        write(g, "H_zero_lag_mm", 2.0 * p.H_mm - p.H_lag2_mm, "mm")
+        write(g, "H_zero_lag_mm", 2.0 * flagged - p.H_lag2_mm, "mm")
     for i, v in enumerate(result.views):
         g.attrs[f"view{i}_frames"] = v.frames
         g.attrs[f"view{i}_centre_px"] = np.asarray(v.centre_px)
         g.attrs[f"view{i}_axis_from_rim"] = v.axis_from_rim
         g.attrs[f"view{i}_threshold"] = v.threshold
         g.attrs[f"view{i}_highlight_radius_px"] = v.highlight_radius_px
+        g.attrs[f"view{i}_velocity_tracks"] = v.velocity_tracks
+        write(g, f"view{i}_velocity_block_X_mm", v.velocity_blocks[0], "mm")
+        write(g, f"view{i}_velocity_block_dH_mm", v.velocity_blocks[1], "mm")
     for i, m in enumerate(result.lag_models):  # the lag-bias model behind the zero-lag check
         g.attrs[f"view{i}_lag_bias_beta"] = m.beta
         g.attrs[f"view{i}_lag_bias_offset_mm"] = m.offset_mm

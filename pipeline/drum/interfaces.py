@@ -87,7 +87,10 @@ class Profiles:
     ``H_lag2_mm``: H from comparisons at twice the lag (``lag2_frames``, in a band about the
     interface; None when not extracted), for :func:`extrapolate_lag`.  ``H_reach_mm``: the
     vertical shift (mm, per column) by which :func:`remove_highlight_offset` moved H (and H(2k))
-    up, for :func:`restore_highlight_offset`; None when not removed.
+    up, for :func:`restore_highlight_offset`; None when not removed.  ``H_flags_mm``: the lower
+    edge of the flagged region when H was moved to the zero of the velocity profile
+    (:mod:`pipeline.drum.bead_velocity`), and ``H_velocity_blocks`` that move, (X_mm, dH_mm) per
+    block of X; None otherwise.
     """
     X_mm: np.ndarray
     H_mm: np.ndarray
@@ -104,6 +107,8 @@ class Profiles:
     H_lag2_mm: np.ndarray | None = None
     lag2_frames: int = 0
     H_reach_mm: np.ndarray | None = None
+    H_flags_mm: np.ndarray | None = None
+    H_velocity_blocks: tuple[np.ndarray, np.ndarray] | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -681,6 +686,8 @@ def stitch(views: list[Profiles], pixel_size_mm: float) -> Profiles:
     if all(v.H_lag2_mm is not None for v in views):
         names.append("H_lag2_mm")
         fields["lag2_frames"] = views[0].lag2_frames
+    if all(v.H_flags_mm is not None for v in views):
+        names.append("H_flags_mm")
     for name in names:
         stack = np.stack([resample(v.X_mm, getattr(v, name), X) for v in views])
         with warnings.catch_warnings():

@@ -166,11 +166,14 @@ def test_fig7_draws_the_stage_profile_on_its_burst(runs):
     assert fp.burst == 1 and fp.lag_frames == int(it.attrs["lag_frames"]) and fp.burst_frames == 25
     # the binarised comparison shown is one of the burst's: every flag is flagged in the burst
     assert fp.flags.sum() > 500 and np.all(fp.burst_fraction[fp.flags > 0] > 0)
-    # the burst's region edge lies one highlight reach (along the normal) below the stage's H
+    # the burst's region edge lies one highlight reach (along the normal) below the flagged-region
+    # H (the stage's H then moves to the velocity profile's zero)
+    assert it.attrs["H_method"] == "velocity zero"
+    H_flags = it.H_flags_mm.to_numpy(float)
     reach_mm = float(it.attrs["view0_highlight_radius_px"]) * 0.468
-    ok = np.isfinite(H) & np.isfinite(fp.H_burst_mm)
-    slope = np.gradient(np.where(ok, H, np.nan), fp.X_mm)
-    shift = H[ok] - fp.H_burst_mm[ok]
+    ok = np.isfinite(H_flags) & np.isfinite(fp.H_burst_mm)
+    slope = np.gradient(np.where(ok, H_flags, np.nan), fp.X_mm)
+    shift = H_flags[ok] - fp.H_burst_mm[ok]
     assert ok.sum() > 100 and np.nanmedian(shift - reach_mm * np.sqrt(1 + slope[ok] ** 2)) == pytest.approx(0, abs=0.4)
     fig = processing_figure(run)
     line = next(ln for ln in fig.axes[3].lines if ln.get_label() == "H(X), the stage's")

@@ -1,0 +1,180 @@
+"""H(X) as the zero of the flowing layer's velocity profile, from beads tracked over frame pairs.
+
+The flagged region's lower edge (:func:`pipeline.drum.interfaces.extract_interfaces`) is where
+something moved during a lag, which is not quite where the layer starts: bed beads crossing the
+interface during the lag are flagged below it (a tilt along X, proportional to the lag and to
+the exchange |Omega| |w|) and the slowest flowing beads, just above it, are not (an offset).
+Both biases depend on the movie. The velocity profile has neither: in the layer the velocity
+along the interface grows linearly with the height above it and is zero at the interface (the
+boundary of the flowing beads' centres, docs/conventions.md), so a straight line fitted to the
+lower part of the profile, in the lab frame, crosses zero at H.
+
+Steps, each a small function:
+
+1. ``pair_velocities``: the beads of frames i and i + 1 (located as :func:`pipeline.locate` does),
+   each bead of frame i linked to the nearest bead of frame i + 1 within 0.45 d of where the drum's
+   rotation carries it (bed beads barely move in that frame, so the link is unambiguous below the
+   fast top of the layer); the lab velocity at the midpoint.
+2. ``bead_velocities``: step 1 over ``n_pairs`` pairs spread over the frames.
+3. ``velocity_zero_offsets``: per block of X, the mean downhill velocity in bins of height above
+   the flagged-region H; a line through the bins between 15 % and 60 % of the block's fastest bin
+   (below it); its zero, as a vertical offset from that H.
+4. ``move_interface``: H moved by the offsets (linear between block centres).
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pipeline.drum.axis import ViewGeometry
+from pipeline.drum.interfaces import Profiles, nan_smooth
+
+log = logging.getLogger("drumflow")
+
+LINK_RADIUS_D = 0.45       # nearest-neighbour links up to this many bead diameters from the rigid prediction
+BIN_MM = 0.5               # bins of height above the interface
+MIN_PER_BIN = 20           # tracks a bin needs
+FIT_RANGE = (0.15, 0.60)   # the bins fitted, as fractions of the block's fastest bin
+MIN_BINS = 3               # bins a block's line needs
+
+
+def image_to_drum_mm(x_px: np.ndarray, y_px: np.ndarray, geom: ViewGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel positions to (X_mm, Z_mm): origin on the axis, X right, Z up."""
+    cx, cy = geom.centre_px
+    return (x_px - cx) * geom.pixel_size_mm, -(y_px - cy) * geom.pixel_size_mm
+
+
+def pair_velocities(frame_a: np.ndarray, frame_b: np.ndarray, geom: ViewGeometry, bead_px: float) -> np.ndarray:
+    """Lab velocities of the beads linked between two consecutive frames.
+
+    Parameters
+    ----------
+    frame_a, frame_b : (H, W) frames i and i + 1.
+    geom : the view's geometry (axis, pixel size, signed omega in rad/s, fps).
+    bead_px : bead diameter (px).
+
+    Returns
+    -------
+    (n, 4) array of X_mm, Z_mm (the midpoint of the two positions) and vX, vZ (mm/s, lab frame).
+    """
+    from pipeline.slice.slice_stage import frame_settings, locate_image
+
+    settings = frame_settings(float(bead_px))  # the defaults of pipeline.locate
+    a, b = locate_image(frame_a, *settings), locate_image(frame_b, *settings)
+    if len(a.x_px) == 0 or len(b.x_px) == 0:
+        return np.empty((0, 4))
+    Xa, Za = image_to_drum_mm(np.asarray(a.x_px, float), np.asarray(a.y_px, float), geom)
+    Xb, Zb = image_to_drum_mm(np.asarray(b.x_px, float), np.asarray(b.y_px, float), geom)
+    turn = geom.omega_rad_s / geom.fps  # counter-clockwise in (X, Z) for omega > 0: the right side rises
+    c, s = np.cos(turn), np.sin(turn)
+    dist, j = cKDTree(np.column_stack([Xb, Zb])).query(
+        np.column_stack([c * Xa - s * Za, s * Xa + c * Za]),
+        distance_upper_bound=LINK_RADIUS_D * bead_px * geom.pixel_size_mm)
+    ok = np.isfinite(dist)
+    j = j[ok]
+    return np.column_stack([0.5 * (Xa[ok] + Xb[j]), 0.5 * (Za[ok] + Zb[j]),
+                            (Xb[j] - Xa[ok]) * geom.fps, (Zb[j] - Za[ok]) * geom.fps])
+
+
+def pair_starts(n_frames: int, n_pairs: int) -> np.ndarray:
+    """First frames of ``n_pairs`` pairs (i, i + 1) spread evenly over ``n_frames`` frames."""
+    n_pairs = max(0, min(n_pairs, n_frames - 1))
+    return np.unique(np.linspace(0, n_frames - 2, n_pairs).round().astype(int)) if n_pairs else np.empty(0, int)
+
+
+def bead_velocities(src, geom: ViewGeometry, bead_px: float, n_frames: int, n_pairs: int) -> np.ndarray:
+    """:func:`pair_velocities` of ``n_pairs`` pairs among the first ``n_frames`` frames of ``src``
+    (a frame source with ``get_frame``), stacked: (n, 4) X_mm, Z_mm, vX, vZ."""
+    parts = [pair_velocities(src.get_frame(int(i)), src.get_frame(int(i) + 1), geom, bead_px)
+             for i in pair_starts(n_frames, n_pairs)]
+    return np.concatenate(parts) if parts else np.empty((0, 4))
+
+
+def interface_frame(X_mm: np.ndarray, H_mm: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The seen columns of an interface profile: X, H and the slope dH/dX (smoothed over ``window``
+    columns), each (m,)."""
+    ok = np.isfinite(H_mm)
+    slope = np.gradient(nan_smooth(H_mm, window), X_mm)
+    ok &= np.isfinite(slope)
+    return X_mm[ok], H_mm[ok], slope[ok]
+
+
+def line_zero(h_mm: np.ndarray, u_mm_s: np.ndarray) -> float:
+    """Height (mm) where a line through the lower part of one block's velocity profile is zero.
+
+    ``h_mm``: heights above the interface guess; ``u_mm_s``: downhill velocities. NaN when the
+    profile has fewer than ``MIN_BINS`` bins in ``FIT_RANGE`` or does not grow with height."""
+    edges = np.arange(np.floor(h_mm.min() / BIN_MM) * BIN_MM, h_mm.max() + BIN_MM, BIN_MM)
+    if len(edges) < 2:
+        return float("nan")
+    idx = np.digitize(h_mm, edges) - 1
+    count = np.bincount(idx, minlength=len(edges) - 1)[: len(edges) - 1]
+    total = np.bincount(idx, weights=u_mm_s, minlength=len(edges) - 1)[: len(edges) - 1]
+    full = count >= MIN_PER_BIN
+    if full.sum() < MIN_BINS:
+        return float("nan")
+    mean = np.where(full, total / np.maximum(count, 1), np.nan)
+    centre = 0.5 * (edges[1:] + edges[:-1])
+    top = int(np.nanargmax(mean))
+    lo, hi = FIT_RANGE[0] * mean[top], FIT_RANGE[1] * mean[top]
+    sel = full & (mean > lo) & (mean < hi) & (np.arange(len(mean)) < top)
+    if sel.sum() < MIN_BINS:
+        return float("nan")
+    slope, intercept = np.polyfit(centre[sel], mean[sel], 1)
+    return float(-intercept / slope) if slope > 0 else float("nan")
+
+
+def velocity_zero_offsets(vel: np.ndarray, prof: Profiles, omega_sign: float, block_mm: float,
+                          bead_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per block of X, the vertical offset from ``prof.H_mm`` to the zero of the velocity profile.
+
+    Parameters
+    ----------
+    vel : (n, 4) X_mm, Z_mm, vX, vZ of :func:`bead_velocities`.
+    prof : the view's profile (its H is the guess the heights are measured from).
+    omega_sign : +1 or -1, the drum's sense of rotation (the layer flows down to the left for +1).
+    block_mm : width of a block along X (mm).
+    bead_px : bead diameter (px; the slope of H is smoothed over two diameters).
+
+    Returns
+    -------
+    (X_mm, dH_mm): the blocks' centres and offsets (mm, vertical; H + dH is the zero), blocks
+    without a line left out.
+    """
+    window = max(3, int(round(2 * bead_px)) | 1)
+    Xh, Hh, sh = interface_frame(prof.X_mm, prof.H_mm, window)
+    if Xh.size < 2 or vel.size == 0:
+        return np.empty(0), np.empty(0)
+    X, Z, vX, vZ = vel.T
+    inside = (X >= Xh[0]) & (X <= Xh[-1])
+    X, Z, vX, vZ = X[inside], Z[inside], vX[inside], vZ[inside]
+    H = np.interp(X, Xh, Hh)
+    slope = np.interp(X, Xh, sh)
+    cos_a = 1.0 / np.sqrt(1.0 + slope ** 2)
+    h = (Z - H) * cos_a                                  # height above H along its normal
+    u = -omega_sign * (vX + slope * vZ) * cos_a          # velocity along the interface, downhill > 0
+    centres, offsets = [], []
+    for x0 in np.arange(Xh[0], Xh[-1], block_mm):
+        m = (X >= x0) & (X < x0 + block_mm)
+        if m.sum() < MIN_BINS * MIN_PER_BIN:
+            continue
+        h0 = line_zero(h[m], u[m])
+        if np.isfinite(h0):
+            centres.append(float(np.mean(X[m])))
+            offsets.append(h0 / float(np.median(cos_a[m])))
+    return np.array(centres), np.array(offsets)
+
+
+def move_interface(prof: Profiles, X_mm: np.ndarray, dH_mm: np.ndarray) -> Profiles:
+    """H (and each burst's H) moved by the offsets, linear between the blocks' centres and constant
+    beyond them; ``H_flags_mm`` keeps the flagged-region H. Unchanged when no block has an offset."""
+    if X_mm.size == 0:
+        return prof
+    shift = np.interp(prof.X_mm, X_mm, dH_mm)
+    return dataclasses.replace(
+        prof, H_mm=prof.H_mm + shift, H_flags_mm=prof.H_mm,
+        H_bursts_mm=None if prof.H_bursts_mm is None else prof.H_bursts_mm + shift[None, :],
+        H_velocity_blocks=(X_mm, dH_mm))
