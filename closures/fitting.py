@@ -807,12 +807,11 @@ def lag_systematics(scen: ScenarioFit, scen0: ScenarioFit | None, mu_eta: MuEtaF
                     mu_eta0: MuEtaFit | None) -> dict[str, float]:
     """The closure scalars' systematic estimates, ``NAME -> NAME_sys`` (units of NAME).
 
-    The interface a drum movie gives is that of a finite lag: beads just above the true interface
-    barely move within the lag, so H reads high and R low by an amount that grows with the lag,
-    the same along the whole layer, which no resampling of the points reveals.  The profile
-    extrapolated to zero lag removes the first-order part of that bias and the measured profile
-    keeps all of it; the truth lies between or near them, so NAME_sys = |NAME(zero lag) - NAME|.
-    Scalars without a zero-lag fit get none.
+    Two measures of the interface are compared: the fitted one (``scen``, ``mu_eta``) and the
+    second one (``scen0``, ``mu_eta0``: in the drum stage, the edge of the region of beads that
+    moved during a lag, extrapolated to zero lag, against the zero of the layer's velocity profile).
+    Their difference is smooth along the layer, which no resampling of the points reveals, so
+    NAME_sys = |NAME(second) - NAME|.  Scalars without a second fit get none.
     """
     out: dict[str, float] = {}
     if scen0 is not None:

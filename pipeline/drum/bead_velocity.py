@@ -19,7 +19,8 @@ Steps, each a small function:
 3. ``velocity_zero_offsets``: per block of X, the mean downhill velocity in bins of height above
    the flagged-region H; a line through the bins between 15 % and 60 % of the block's fastest bin
    (below it); its zero, as a vertical offset from that H.
-4. ``move_interface``: H moved by the offsets (linear between block centres).
+4. ``move_interface``: H moved by the offsets, smoothed along the view by one quadratic in X
+   (``smooth_offsets``).
 """
 from __future__ import annotations
 
@@ -39,6 +40,7 @@ BIN_MM = 0.5               # bins of height above the interface
 MIN_PER_BIN = 20           # tracks a bin needs
 FIT_RANGE = (0.15, 0.60)   # the bins fitted, as fractions of the block's fastest bin
 MIN_BINS = 3               # bins a block's line needs
+OFFSET_DEGREE = 2          # the blocks' offsets along a view: one polynomial of this degree
 
 
 def image_to_drum_mm(x_px: np.ndarray, y_px: np.ndarray, geom: ViewGeometry) -> tuple[np.ndarray, np.ndarray]:
@@ -168,12 +170,25 @@ def velocity_zero_offsets(vel: np.ndarray, prof: Profiles, omega_sign: float, bl
     return np.array(centres), np.array(offsets)
 
 
+def smooth_offsets(X_mm: np.ndarray, dH_mm: np.ndarray, X_new: np.ndarray,
+                   degree: int = OFFSET_DEGREE) -> np.ndarray:
+    """The blocks' offsets as one polynomial in X (least squares, degree at most ``degree`` and
+    below the number of blocks), evaluated at ``X_new`` and held constant beyond the outer blocks.
+
+    One smooth curve, not a line from block to block: the flagged region's error is smooth along a
+    view (a tilt with the exchange |w| and an offset), while each block's zero carries ~0.1-0.3 mm
+    of noise, whose kinks between blocks would show in theta(x) as slope steps of ~1 deg."""
+    deg = min(degree, X_mm.size - 1)
+    coef = np.polyfit(X_mm, dH_mm, deg) if deg > 0 else np.array([float(np.mean(dH_mm))])
+    return np.polyval(coef, np.clip(X_new, X_mm.min(), X_mm.max()))
+
+
 def move_interface(prof: Profiles, X_mm: np.ndarray, dH_mm: np.ndarray) -> Profiles:
-    """H (and each burst's H) moved by the offsets, linear between the blocks' centres and constant
-    beyond them; ``H_flags_mm`` keeps the flagged-region H. Unchanged when no block has an offset."""
+    """H (and each burst's H) moved by the offsets (:func:`smooth_offsets`); ``H_flags_mm`` keeps
+    the flagged-region H. Unchanged when no block has an offset."""
     if X_mm.size == 0:
         return prof
-    shift = np.interp(prof.X_mm, X_mm, dH_mm)
+    shift = smooth_offsets(X_mm, dH_mm, prof.X_mm)
     return dataclasses.replace(
         prof, H_mm=prof.H_mm + shift, H_flags_mm=prof.H_mm,
         H_bursts_mm=None if prof.H_bursts_mm is None else prof.H_bursts_mm + shift[None, :],

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pipeline.config.scene import load_scene
-from pipeline.drum.bead_velocity import line_zero, pair_starts, pair_velocities
+from pipeline.drum.bead_velocity import line_zero, pair_starts, pair_velocities, smooth_offsets
 from pipeline.drum.drum_stage import analyse_drum
 
 
@@ -24,6 +24,16 @@ def test_line_zero_of_a_layer_over_a_bed():
     assert line_zero(h, u) == pytest.approx(0.7, abs=0.05)
     assert np.isnan(line_zero(h, -u))            # a profile that does not grow upward has no zero
     assert np.isnan(line_zero(h[:30], u[:30]))   # too few beads per bin
+
+
+def test_block_offsets_become_one_smooth_curve_held_beyond_the_blocks():
+    Xb = np.arange(-100.0, 101.0, 25.0)
+    dH = 0.3 + 0.01 * Xb + 2e-5 * Xb ** 2
+    X = np.linspace(-150, 150, 301)
+    inside = np.abs(X) <= 100
+    assert np.allclose(smooth_offsets(Xb, dH, X)[inside], (0.3 + 0.01 * X + 2e-5 * X ** 2)[inside])
+    assert smooth_offsets(Xb, dH, np.array([-150.0, 150.0])) == pytest.approx(dH[[0, -1]])
+    assert smooth_offsets(Xb[:1], dH[:1], X) == pytest.approx(np.full(X.size, dH[0]))  # one block: its offset
 
 
 def test_pair_starts_spread_over_the_frames():
