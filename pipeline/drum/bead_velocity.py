@@ -19,8 +19,9 @@ Steps, each a small function:
 3. ``velocity_zero_offsets``: per block of X, the mean downhill velocity in bins of height above
    the flagged-region H; a line through the bins between 15 % and 60 % of the block's fastest bin
    (below it); its zero, as a vertical offset from that H.
-4. ``move_interface``: H moved by the offsets, smoothed along the view by one quadratic in X
-   (``smooth_offsets``).
+4. ``interface_offsets``: step 3 again from the moved interface, three passes in all (the bins
+   then line up with the interface); ``move_interface``: H moved by the offsets, smoothed along
+   the view by one quadratic in X (``smooth_offsets``).
 """
 from __future__ import annotations
 
@@ -41,6 +42,7 @@ MIN_PER_BIN = 20           # tracks a bin needs
 FIT_RANGE = (0.15, 0.60)   # the bins fitted, as fractions of the block's fastest bin
 MIN_BINS = 3               # bins a block's line needs
 OFFSET_DEGREE = 2          # the blocks' offsets along a view: one polynomial of this degree
+PASSES = 3                 # fits of the blocks' zeros, each from the interface the last one moved
 
 
 def image_to_drum_mm(x_px: np.ndarray, y_px: np.ndarray, geom: ViewGeometry) -> tuple[np.ndarray, np.ndarray]:
@@ -49,7 +51,24 @@ def image_to_drum_mm(x_px: np.ndarray, y_px: np.ndarray, geom: ViewGeometry) -> 
     return (x_px - cx) * geom.pixel_size_mm, -(y_px - cy) * geom.pixel_size_mm
 
 
-def pair_velocities(frame_a: np.ndarray, frame_b: np.ndarray, geom: ViewGeometry, bead_px: float) -> np.ndarray:
+def layer_band(prof: Profiles, geom: ViewGeometry, shape: tuple[int, int], below_mm: float = 5.0,
+               above_mm: float = 2.0) -> np.ndarray:
+    """(rows, cols) mask of the pixels from ``below_mm`` under H to ``above_mm`` over S, column by
+    column (False where the profile has no H or S): the only beads the velocity profile uses.
+
+    Locating only there skips the bed's beads, most of a frame's (a third of the time per frame)."""
+    rows = np.arange(shape[0], dtype=float)[:, None]
+    cols = np.arange(shape[1])
+    X = (cols - geom.centre_px[0]) * geom.pixel_size_mm
+    H = np.interp(X, prof.X_mm, prof.H_mm, left=np.nan, right=np.nan)
+    S = np.interp(X, prof.X_mm, prof.S_mm, left=np.nan, right=np.nan)
+    Z = -(rows - geom.centre_px[1]) * geom.pixel_size_mm
+    with np.errstate(invalid="ignore"):
+        return (Z >= H[None, :] - below_mm) & (Z <= S[None, :] + above_mm)
+
+
+def pair_velocities(frame_a: np.ndarray, frame_b: np.ndarray, geom: ViewGeometry, bead_px: float,
+                    band: np.ndarray | None = None) -> np.ndarray:
     """Lab velocities of the beads linked between two consecutive frames.
 
     Parameters
@@ -57,6 +76,8 @@ def pair_velocities(frame_a: np.ndarray, frame_b: np.ndarray, geom: ViewGeometry
     frame_a, frame_b : (H, W) frames i and i + 1.
     geom : the view's geometry (axis, pixel size, signed omega in rad/s, fps).
     bead_px : bead diameter (px).
+    band : optional (H, W) bool mask (:func:`layer_band`); beyond it the frames are set to their
+        median grey (their background), so that no bead is found there.
 
     Returns
     -------
@@ -65,6 +86,8 @@ def pair_velocities(frame_a: np.ndarray, frame_b: np.ndarray, geom: ViewGeometry
     from pipeline.slice.slice_stage import frame_settings, locate_image
 
     settings = frame_settings(float(bead_px))  # the defaults of pipeline.locate
+    if band is not None:  # beyond the band, the frame's background grey (black would move the auto threshold)
+        frame_a, frame_b = (np.where(band, f, np.median(f[::4, ::4]).astype(f.dtype)) for f in (frame_a, frame_b))
     a, b = locate_image(frame_a, *settings), locate_image(frame_b, *settings)
     if len(a.x_px) == 0 or len(b.x_px) == 0:
         return np.empty((0, 4))
@@ -87,10 +110,11 @@ def pair_starts(n_frames: int, n_pairs: int) -> np.ndarray:
     return np.unique(np.linspace(0, n_frames - 2, n_pairs).round().astype(int)) if n_pairs else np.empty(0, int)
 
 
-def bead_velocities(src, geom: ViewGeometry, bead_px: float, n_frames: int, n_pairs: int) -> np.ndarray:
+def bead_velocities(src, geom: ViewGeometry, bead_px: float, n_frames: int, n_pairs: int,
+                    band: np.ndarray | None = None) -> np.ndarray:
     """:func:`pair_velocities` of ``n_pairs`` pairs among the first ``n_frames`` frames of ``src``
-    (a frame source with ``get_frame``), stacked: (n, 4) X_mm, Z_mm, vX, vZ."""
-    parts = [pair_velocities(src.get_frame(int(i)), src.get_frame(int(i) + 1), geom, bead_px)
+    (a frame source with ``get_frame``), within ``band``, stacked: (n, 4) X_mm, Z_mm, vX, vZ."""
+    parts = [pair_velocities(src.get_frame(int(i)), src.get_frame(int(i) + 1), geom, bead_px, band)
              for i in pair_starts(n_frames, n_pairs)]
     return np.concatenate(parts) if parts else np.empty((0, 4))
 
@@ -168,6 +192,29 @@ def velocity_zero_offsets(vel: np.ndarray, prof: Profiles, omega_sign: float, bl
             centres.append(float(np.mean(X[m])))
             offsets.append(h0 / float(np.median(cos_a[m])))
     return np.array(centres), np.array(offsets)
+
+
+def interface_offsets(vel: np.ndarray, prof: Profiles, omega_sign: float, block_mm: float, bead_px: float,
+                      passes: int = PASSES) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`velocity_zero_offsets` repeated from the moved interface, ``passes`` times in all:
+    the blocks' total offsets from ``prof.H_mm`` (X_mm, dH_mm; empty when no block has a line).
+
+    Heights are measured from the guess, so where it is off by a millimetre or two, the bins next
+    to the true interface mix bed beads (moving up with the drum) with the slowest layer beads and
+    shrink the offset by a third or so; measuring again from the moved interface aligns the bins.
+    Two more passes reach the noise of the blocks' zeros (~0.1-0.3 mm)."""
+    moved, X_mm = prof, np.empty(0)
+    for _ in range(passes):
+        X_mm, dH_mm = velocity_zero_offsets(vel, moved, omega_sign, block_mm, bead_px)
+        if X_mm.size == 0:
+            break
+        moved = dataclasses.replace(prof, H_mm=moved.H_mm + smooth_offsets(X_mm, dH_mm, prof.X_mm))
+    if moved is prof:
+        return np.empty(0), np.empty(0)
+    ok = np.isfinite(prof.H_mm)
+    total = moved.H_mm[ok] - prof.H_mm[ok]
+    X_last = X_mm if X_mm.size else prof.X_mm[ok][[0, -1]]
+    return X_last, np.interp(X_last, prof.X_mm[ok], total)
 
 
 def smooth_offsets(X_mm: np.ndarray, dH_mm: np.ndarray, X_new: np.ndarray,

@@ -34,7 +34,7 @@ from pipeline.frames.readahead import ReadAhead
 from pipeline.frames import open_frames
 from pipeline.store.writer import write
 from pipeline.drum.axis import ViewGeometry, check_axis, find_axis, frame_stats
-from pipeline.drum.bead_velocity import bead_velocities, move_interface, velocity_zero_offsets
+from pipeline.drum.bead_velocity import bead_velocities, interface_offsets, layer_band, move_interface
 from pipeline.drum.interfaces import ExtractSettings, Profiles, extract_interfaces, extrapolate_lag, fit_lag_bias, frames_used, lag_bias_rms_mm, restore_highlight_offset, stitch
 from pipeline.config.scene import Scene, scene_views
 
@@ -200,9 +200,10 @@ def analyse_view(path: Path, centre_px, label: str, scene: Scene, omega_rpm: flo
                 checked.result()  # raises the check's refusal, before any error of the pass
     tracks, blocks = 0, (np.empty(0), np.empty(0))
     if scene.interfaces.velocity_pairs > 0:
-        vel = bead_velocities(source, geom, bead_px, frames_used(len(source), settings), scene.interfaces.velocity_pairs)
-        blocks = velocity_zero_offsets(vel, prof, 1.0 if omega_rpm > 0 else -1.0,
-                                       scene.interfaces.velocity_block_d * scene.beads.diameter_mm, bead_px)
+        vel = bead_velocities(source, geom, bead_px, frames_used(len(source), settings), scene.interfaces.velocity_pairs,
+                              layer_band(prof, geom, source.shape))
+        blocks = interface_offsets(vel, prof, 1.0 if omega_rpm > 0 else -1.0,
+                                   scene.interfaces.velocity_block_d * scene.beads.diameter_mm, bead_px)
         tracks = len(vel)
         if blocks[0].size == 0:
             log.warning("%s: no velocity profile of the layer from %d tracked beads: H is the flagged "

@@ -21,7 +21,8 @@ from pipeline.drum.drum_stage import analyse_drum
 from pipeline.errors import InputError
 from pipeline.frames import open_frames
 from pipeline.drum.axis import ViewGeometry, find_axis, frame_stats
-from pipeline.drum.interfaces import RPM, ExtractSettings, extract_interfaces
+from pipeline.drum.bead_velocity import bead_velocities, interface_offsets, layer_band, move_interface
+from pipeline.drum.interfaces import RPM, ExtractSettings, extract_interfaces, frames_used
 from pipeline.config.scene import load_scene
 from synthetic.drum_movie import render
 
@@ -147,9 +148,17 @@ def bench_bursts(out: Path, counts: list[int]) -> list[dict]:
     geom = ViewGeometry(tuple(scene.drum.centre_px), scene.scene.pixel_size_mm, scene.drum.diameter_mm / 2,
                         scene.drum.omega_rpm * RPM, scene.scene.fps)
     rows = []
+    bead_px = scene.beads.diameter_mm / scene.scene.pixel_size_mm
+    block_mm = scene.interfaces.velocity_block_d * scene.beads.diameter_mm
     for n in counts:
         t0 = time.perf_counter()
-        prof = extract_interfaces(Memory(), geom, ExtractSettings(bursts=n), bead_px=3.0 / 0.468)
+        settings = ExtractSettings(bursts=n)
+        prof = extract_interfaces(Memory(), geom, settings, bead_px=bead_px)
+        # the stage's H: moved to the zero of the layer's velocity profile (pipeline.drum.bead_velocity)
+        vel = bead_velocities(Memory(), geom, bead_px, frames_used(len(frames), settings),
+                              scene.interfaces.velocity_pairs, layer_band(prof, geom, frames[0].shape))
+        prof = move_interface(prof, *interface_offsets(vel, prof, math.copysign(1.0, geom.omega_rad_s), block_mm,
+                                                       bead_px))
         dt = time.perf_counter() - t0
         eH, eS = profile_errors(prof, truth)
         fps = n * 25 / dt
@@ -254,10 +263,11 @@ def goals(rows: list[dict]) -> list[str]:
     for r in rows:
         name = r["error_name"]
         if r["stage"] in ("interfaces", "drum") and name in ("H rms mm", "S rms mm") and r.get("final"):
-            out.append(f"drum {r['setting'].split(' ')[0]}: {name} {r['error']:.2f} < 1.5: "
-                       f"{'ok' if r['error'] < 1.5 else 'NOT MET'}")
+            out.append(f"drum {r['setting'].split(' ')[0]}: {name} {r['error']:.2f} <= 0.5: "
+                       f"{'ok' if r['error'] <= 0.5 else 'NOT MET'}")
         if r["stage"] == "interfaces" and name == "H rms mm" and r.get("default"):
-            out.append(f"drum {r['setting']}: extraction from memory {r['frames_per_s']:.0f} frames/s "
+            out.append(f"drum {r['setting']}: interfaces (extraction and velocity pass) from memory "
+                       f"{r['frames_per_s']:.0f} frames/s "
                        f"(480x400; goal >= 500): {'ok' if r['frames_per_s'] >= 500 else 'NOT MET'}")
         if r["stage"] == "drum" and name == "R rms mm":
             out.append(f"drum {r['setting']}: R rms {r['error']:.2f} mm < 2: {'ok' if r['error'] < 2 else 'NOT MET'}")
