@@ -43,6 +43,7 @@ FIT_RANGE = (0.15, 0.60)   # the bins fitted, as fractions of the block's fastes
 MIN_BINS = 3               # bins a block's line needs
 OFFSET_DEGREE = 2          # the blocks' offsets along a view: one polynomial of this degree
 PASSES = 3                 # fits of the blocks' zeros, each from the interface the last one moved
+OUTLIER_MM = 1.5           # a block this far (or 3 robust sigmas) off the others' curve is left out
 
 
 def image_to_drum_mm(x_px: np.ndarray, y_px: np.ndarray, geom: ViewGeometry) -> tuple[np.ndarray, np.ndarray]:
@@ -183,8 +184,10 @@ def velocity_zero_offsets(vel: np.ndarray, prof: Profiles, omega_sign: float, bl
     h = (Z - H) * cos_a                                  # height above H along its normal
     u = -omega_sign * (vX + slope * vZ) * cos_a          # velocity along the interface, downhill > 0
     centres, offsets = [], []
-    for x0 in np.arange(Xh[0], Xh[-1], block_mm):
-        m = (X >= x0) & (X < x0 + block_mm)
+    n_blocks = max(1, int(round((Xh[-1] - Xh[0]) / block_mm)))  # equal blocks: no sliver at the end
+    edges = np.linspace(Xh[0], Xh[-1], n_blocks + 1)
+    for x0, x1 in zip(edges[:-1], edges[1:]):
+        m = (X >= x0) & (X < x1)
         if m.sum() < MIN_BINS * MIN_PER_BIN:
             continue
         h0 = line_zero(h[m], u[m])
@@ -217,17 +220,45 @@ def interface_offsets(vel: np.ndarray, prof: Profiles, omega_sign: float, block_
     return X_last, np.interp(X_last, prof.X_mm[ok], total)
 
 
+def kept_blocks(X_mm: np.ndarray, dH_mm: np.ndarray, degree: int) -> np.ndarray:
+    """Mask of the blocks kept for the polynomial: a block whose line failed (a thin end of the
+    layer, few beads) lies far off the curve through the others, and is dropped, one at a time,
+    while the largest leave-one-out residual exceeds ``OUTLIER_MM`` and 3 robust sigmas of the
+    other blocks about their own curve, and ``degree`` + 3 blocks remain."""
+    keep = np.ones(X_mm.size, bool)
+    while keep.sum() >= degree + 3:
+        idx = np.flatnonzero(keep)
+        loo = np.array([dH_mm[i] - np.polyval(np.polyfit(X_mm[idx[idx != i]], dH_mm[idx[idx != i]], degree), X_mm[i])
+                        for i in idx])
+        worst = int(np.argmax(np.abs(loo)))
+        rest = idx[idx != idx[worst]]
+        sigma = 1.4826 * float(np.median(np.abs(dH_mm[rest] - np.polyval(np.polyfit(X_mm[rest], dH_mm[rest], degree),
+                                                                          X_mm[rest]))))
+        if abs(loo[worst]) <= max(OUTLIER_MM, 3.0 * sigma):
+            break
+        keep[idx[worst]] = False
+    return keep
+
+
 def smooth_offsets(X_mm: np.ndarray, dH_mm: np.ndarray, X_new: np.ndarray,
                    degree: int = OFFSET_DEGREE) -> np.ndarray:
     """The blocks' offsets as one polynomial in X (least squares, degree at most ``degree`` and
-    below the number of blocks), evaluated at ``X_new`` and held constant beyond the outer blocks.
+    below the number of blocks), evaluated at ``X_new``; beyond the outer blocks' centres it runs
+    on for twice their spacing and is held constant further out.
 
     One smooth curve, not a line from block to block: the flagged region's error is smooth along a
     view (a tilt with the exchange |w| and an offset), while each block's zero carries ~0.1-0.3 mm
-    of noise, whose kinks between blocks would show in theta(x) as slope steps of ~1 deg."""
+    of noise, whose kinks between blocks would show in theta(x) as slope steps of ~1 deg.  Failed
+    blocks are left out (:func:`kept_blocks`)."""
     deg = min(degree, X_mm.size - 1)
-    coef = np.polyfit(X_mm, dH_mm, deg) if deg > 0 else np.array([float(np.mean(dH_mm))])
-    return np.polyval(coef, np.clip(X_new, X_mm.min(), X_mm.max()))
+    if deg <= 0:
+        return np.full(np.shape(X_new), float(np.median(dH_mm)))
+    keep = kept_blocks(X_mm, dH_mm, deg)
+    coef = np.polyfit(X_mm[keep], dH_mm[keep], deg)
+    # beyond the outer blocks' centres the curve runs on for two blocks' spacing, then holds: the
+    # last block's beads sit on the thick side of it, and near a wall the layer thins to nothing
+    reach = 2.0 * float(np.median(np.diff(np.sort(X_mm[keep]))))
+    return np.polyval(coef, np.clip(X_new, X_mm[keep].min() - reach, X_mm[keep].max() + reach))
 
 
 def move_interface(prof: Profiles, X_mm: np.ndarray, dH_mm: np.ndarray) -> Profiles:

@@ -27,12 +27,19 @@ def test_line_zero_of_a_layer_over_a_bed():
 
 
 def test_block_offsets_become_one_smooth_curve_held_beyond_the_blocks():
+    def curve(X):
+        return 0.3 + 0.01 * X + 2e-5 * X ** 2
+
     Xb = np.arange(-100.0, 101.0, 25.0)
-    dH = 0.3 + 0.01 * Xb + 2e-5 * Xb ** 2
+    dH = curve(Xb)
     X = np.linspace(-150, 150, 301)
-    inside = np.abs(X) <= 100
-    assert np.allclose(smooth_offsets(Xb, dH, X)[inside], (0.3 + 0.01 * X + 2e-5 * X ** 2)[inside])
-    assert smooth_offsets(Xb, dH, np.array([-150.0, 150.0])) == pytest.approx(dH[[0, -1]])
+    # the curve through the blocks, run on for two blocks' spacing (50 mm) beyond the outer ones
+    assert np.allclose(smooth_offsets(Xb, dH, X), curve(X))
+    assert smooth_offsets(Xb, dH, np.array([-300.0, 300.0])) == pytest.approx(curve(np.array([-150.0, 150.0])))
+    # a failed block far off the others' curve is left out
+    bad = dH.copy()
+    bad[4] += 2.0
+    assert np.allclose(smooth_offsets(Xb, bad, X), curve(X))
     assert smooth_offsets(Xb[:1], dH[:1], X) == pytest.approx(np.full(X.size, dH[0]))  # one block: its offset
 
 
