@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -112,11 +114,22 @@ def pair_starts(n_frames: int, n_pairs: int) -> np.ndarray:
 
 
 def bead_velocities(src, geom: ViewGeometry, bead_px: float, n_frames: int, n_pairs: int,
-                    band: np.ndarray | None = None) -> np.ndarray:
+                    band: np.ndarray | None = None, workers: int = 2) -> np.ndarray:
     """:func:`pair_velocities` of ``n_pairs`` pairs among the first ``n_frames`` frames of ``src``
-    (a frame source with ``get_frame``), within ``band``, stacked: (n, 4) X_mm, Z_mm, vX, vZ."""
-    parts = [pair_velocities(src.get_frame(int(i)), src.get_frame(int(i) + 1), geom, bead_px, band)
-             for i in pair_starts(n_frames, n_pairs)]
+    (a frame source with ``get_frame``), within ``band``, stacked: (n, 4) X_mm, Z_mm, vX, vZ.
+
+    The frames are read here, in order, and the pairs located on ``workers`` threads (the locate
+    kernels release the GIL), a few pairs ahead of the reading: memory holds a few frames, not the
+    pairs."""
+    parts: list[np.ndarray] = []
+    with ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="velocity") as pool:
+        ahead: deque = deque()
+        for i in pair_starts(n_frames, n_pairs):
+            ahead.append(pool.submit(pair_velocities, src.get_frame(int(i)), src.get_frame(int(i) + 1), geom,
+                                     bead_px, band))
+            if len(ahead) > 2 * workers:
+                parts.append(ahead.popleft().result())
+        parts += [f.result() for f in ahead]
     return np.concatenate(parts) if parts else np.empty((0, 4))
 
 
