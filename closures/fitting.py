@@ -734,13 +734,18 @@ class DrumClosures:
     best_single_lag: str = ""
     scenarios_zero_lag_no_reach: ScenarioFit | None = field(default=None, repr=False)
     mu_eta_zero_lag: MuEtaFit | None = field(default=None, repr=False)
+    scenarios_second: ScenarioFit | None = field(default=None, repr=False)
+    mu_eta_second: MuEtaFit | None = field(default=None, repr=False)
 
     def systematics(self) -> dict[str, float]:
         """``NAME -> NAME_sys`` of p_a_per_s, p_b_per_s and (with a shear rate) mu, eta_per_m,
-        mu_fitted_p, eta_fitted_p_per_m: how far each moves when it is fitted on the profile
-        extrapolated to zero lag instead of the measured one (:func:`lag_systematics`).  Empty
-        without a zero-lag profile."""
-        return lag_systematics(self.scenarios, self.scenarios_zero_lag, self.mu_eta, self.mu_eta_zero_lag)
+        mu_fitted_p, eta_fitted_p_per_m: the farthest each moves when it is fitted on another
+        measure of the interface, the profile extrapolated to zero lag or the second profile given
+        to :func:`fit_drum` (:func:`lag_systematics`).  Empty without either."""
+        out = lag_systematics(self.scenarios, self.scenarios_zero_lag, self.mu_eta, self.mu_eta_zero_lag)
+        for k, v in lag_systematics(self.scenarios, self.scenarios_second, self.mu_eta, self.mu_eta_second).items():
+            out[k] = max(v, out.get(k, 0.0))
+        return out
 
     @property
     def needs_gamma_dot(self) -> str:
@@ -827,7 +832,8 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
              slope_tol_deg: float = 1.5, bin_deg: float = 1.0, min_contrast: float = 0.02,
              R_sys_mm=0.0, n_boot: int = 1000, seed: int = 0,
              curv_zero_lag: Curvilinear | None = None, R_sys_zero_lag_mm: float = 0.0,
-             curv_zero_lag_no_reach: Curvilinear | None = None) -> DrumClosures:
+             curv_zero_lag_no_reach: Curvilinear | None = None,
+             curv_second: Curvilinear | None = None) -> DrumClosures:
     """All closure fits of sections IV-V on one drum profile.
 
     q from the exact integral (needs no view of P) drives the scenario fits; where P is in view,
@@ -856,6 +862,9 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
     curv_zero_lag_no_reach : the zero-lag profile with H's highlight-reach correction undone
         (:func:`pipeline.drum.interfaces.restore_highlight_offset`), or None: the other end of that
         systematic in :func:`check_zero_lag`'s sign test (fitted with the same R_sys_zero_lag_mm).
+    curv_second : another measure of the same interface, or None: the scalars fitted on it too
+        (scenarios, mu and eta; intervals unused) bound their systematics with the zero-lag ones
+        (:meth:`DrumClosures.systematics`). The drum stage gives the flagged region's H at lag k.
 
     Returns
     -------
@@ -938,6 +947,17 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
                                  use=scen0.used, n_boot=2, seed=seed)
         except ClosureError as exc:
             log.info("mu/eta not fitted on the zero-lag profile (%s): no lag systematic for them", exc)
+    scen2, mu_eta2 = None, None
+    if curv_second is not None:  # another measure of the interface, for the systematics only
+        c2 = curv_second
+        try:
+            q2 = flow_rate_exact(c2.X_mm, c2.H_mm, omega, radius_mm)
+            scen2 = fit_scenarios(c2.x_mm, c2.R_mm, c2.theta_rad, q2, c2.valid, min_contrast=min_contrast,
+                                  n_boot=2, seed=seed)
+            mu_eta2 = fit_mu_eta(c2.R_mm, c2.X_mm, c2.H_mm, c2.theta_rad, q2, omega, gamma_dot_per_s,
+                                 use=scen2.used, n_boot=2, seed=seed)
+        except ClosureError as exc:
+            log.info("the second profile was not fitted (%s): no systematic from it", exc)
     F_paper = force_per_rho(R, X, H, th, omega, gamma_dot_per_s)
     F_fit = force_per_rho(R, X, H, th, omega, gamma_dot_per_s, p_per_s=scen.p_a_per_s)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -953,6 +973,7 @@ def fit_drum(curv: Curvilinear, omega_rpm: float, radius_mm: float, gamma_dot_pe
                         F1F2_fitted_p=f12_fit, gamma_dot_per_s=float(gamma_dot_per_s),
                         scenarios_zero_lag=scen0, best_single_lag=best_single,
                         scenarios_zero_lag_no_reach=scen0_nr, mu_eta_zero_lag=mu_eta0,
+                        scenarios_second=scen2, mu_eta_second=mu_eta2,
                         omega_rpm=float(omega_rpm), x_mm=x, q_mm2_per_s=q,
                         q_integrated_mm2_per_s=q_int, q_agreement=agreement,
                         F_per_rho_mm2_per_s2=F_paper, F_per_rho_fitted_p_mm2_per_s2=F_fit)

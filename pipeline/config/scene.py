@@ -135,7 +135,7 @@ class InterfacesSection:
     smoothing: float | str = opt("gcv", doc="smoothing of H and S for appendix C: \"gcv\" or a penalty weight", min=0, max=1e12)
     max_theta_std_deg: float = opt(3.0, doc="appendix C: points whose slope is less certain than this are not valid (deg)", gt=0, max=90)
     velocity_pairs: int = opt(128, doc="frame pairs whose beads are tracked to place H at the zero of the layer's velocity profile; 0 = H is the flagged region's lower edge", min=0, max=10**6)
-    velocity_block_d: float = opt(4.0, doc="width along X of each velocity profile that places H (bead diameters)", gt=0, max=10**4)
+    velocity_block_d: float = opt(8.0, doc="width along X of each velocity profile that places H (bead diameters)", gt=0, max=10**4)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -26,7 +26,6 @@ Steps, each a small function:
 from __future__ import annotations
 
 import dataclasses
-import logging
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
@@ -35,8 +34,6 @@ from scipy.spatial import cKDTree
 
 from pipeline.drum.axis import ViewGeometry
 from pipeline.drum.interfaces import Profiles, nan_smooth
-
-log = logging.getLogger("drumflow")
 
 LINK_RADIUS_D = 0.45       # nearest-neighbour links up to this many bead diameters from the rigid prediction
 BIN_MM = 0.5               # bins of height above the interface
@@ -219,18 +216,17 @@ def interface_offsets(vel: np.ndarray, prof: Profiles, omega_sign: float, block_
     to the true interface mix bed beads (moving up with the drum) with the slowest layer beads and
     shrink the offset by a third or so; measuring again from the moved interface aligns the bins.
     Two more passes reach the noise of the blocks' zeros (~0.1-0.3 mm)."""
-    moved, X_mm = prof, np.empty(0)
+    moved, X_last = prof, np.empty(0)
     for _ in range(passes):
         X_mm, dH_mm = velocity_zero_offsets(vel, moved, omega_sign, block_mm, bead_px)
         if X_mm.size == 0:
             break
+        X_last = X_mm
         moved = dataclasses.replace(prof, H_mm=moved.H_mm + smooth_offsets(X_mm, dH_mm, prof.X_mm))
-    if moved is prof:
+    if X_last.size == 0:
         return np.empty(0), np.empty(0)
     ok = np.isfinite(prof.H_mm)
-    total = moved.H_mm[ok] - prof.H_mm[ok]
-    X_last = X_mm if X_mm.size else prof.X_mm[ok][[0, -1]]
-    return X_last, np.interp(X_last, prof.X_mm[ok], total)
+    return X_last, np.interp(X_last, prof.X_mm[ok], moved.H_mm[ok] - prof.H_mm[ok])
 
 
 def kept_blocks(X_mm: np.ndarray, dH_mm: np.ndarray, degree: int) -> np.ndarray:
@@ -282,5 +278,4 @@ def move_interface(prof: Profiles, X_mm: np.ndarray, dH_mm: np.ndarray) -> Profi
     shift = smooth_offsets(X_mm, dH_mm, prof.X_mm)
     return dataclasses.replace(
         prof, H_mm=prof.H_mm + shift, H_flags_mm=prof.H_mm,
-        H_bursts_mm=None if prof.H_bursts_mm is None else prof.H_bursts_mm + shift[None, :],
-        H_velocity_blocks=(X_mm, dH_mm))
+        H_bursts_mm=None if prof.H_bursts_mm is None else prof.H_bursts_mm + shift[None, :])

@@ -306,6 +306,12 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
         except USER_ERRORS as exc:
             log.warning("the zero-lag profile without the highlight-reach correction has no appendix C "
                         "profile (%s)", exc)
+    curv_flags = None
+    if prof.H_flags_mm is not None:  # the flagged region's H at lag k: a second measure, for the systematics
+        try:
+            curv_flags = appendix_c(stitch(views, scene.scene.pixel_size_mm))
+        except USER_ERRORS as exc:
+            log.warning("the flagged region's profile has no appendix C profile (%s)", exc)
     q = flow_rate_exact(curv.X_mm, curv.H_mm, omega_rpm * RPM, radius_mm)
     timing["curvilinear"] = time.perf_counter() - t0
 
@@ -313,7 +319,8 @@ def analyse_drum(scene: Scene, progress: bool = False, frames=None) -> DrumResul
     c = scene.closure
     closures = fit_drum(curv, omega_rpm, radius_mm, gamma_dot, slope_tol_deg=c.slope_tol_deg,
                         bin_deg=c.bin_deg, n_boot=c.n_boot, seed=c.seed, curv_zero_lag=curv0,
-                        R_sys_zero_lag_mm=zero_lag_sys_mm(lag_models), curv_zero_lag_no_reach=curv0_no_reach)
+                        R_sys_zero_lag_mm=zero_lag_sys_mm(lag_models), curv_zero_lag_no_reach=curv0_no_reach,
+                        curv_second=curv_flags)
     if prof0 is not None and curv0 is None and closures.scenarios.best != "undecided":
         closures = dataclasses.replace(
             closures, best_single_lag=closures.scenarios.best, scenarios=dataclasses.replace(

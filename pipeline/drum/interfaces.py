@@ -89,8 +89,7 @@ class Profiles:
     vertical shift (mm, per column) by which :func:`remove_highlight_offset` moved H (and H(2k))
     up, for :func:`restore_highlight_offset`; None when not removed.  ``H_flags_mm``: the lower
     edge of the flagged region when H was moved to the zero of the velocity profile
-    (:mod:`pipeline.drum.bead_velocity`), and ``H_velocity_blocks`` that move, (X_mm, dH_mm) per
-    block of X; None otherwise.
+    (:mod:`pipeline.drum.bead_velocity`); None otherwise.
     """
     X_mm: np.ndarray
     H_mm: np.ndarray
@@ -108,7 +107,6 @@ class Profiles:
     lag2_frames: int = 0
     H_reach_mm: np.ndarray | None = None
     H_flags_mm: np.ndarray | None = None
-    H_velocity_blocks: tuple[np.ndarray, np.ndarray] | None = None
 
 
 # --------------------------------------------------------------------------------------------

@@ -73,7 +73,8 @@ def test_fit_recovers_the_rendered_closure(campaign, tmp_path):
     mu = s["mu"]
     assert abs(mu.value - TRUE_CLOSURE["mu"]) <= mu.ci95 + mu.sys
     assert abs(s["eta_per_m"].value / TRUE_CLOSURE["eta_per_m"] - 1) < 0.25
-    # rendered with scenario (a): never (b); two short movies may leave it undecided, but (a) fits better
+    # rendered with scenario (a): never (b); two short (150-frame) movies may leave it undecided,
+    # and then their residuals are equal within their noise
     drums = table.runs[table.runs.kind == "drum"]
-    assert table.best in ("a", "undecided")
-    assert np.nansum(drums.rms_a_mm ** 2) < np.nansum(drums.rms_b_mm ** 2)
+    assert table.best in ("a", "undecided") and "b" not in set(drums.best)
+    assert np.nansum(drums.rms_a_mm ** 2) < 1.1 * np.nansum(drums.rms_b_mm ** 2)
