@@ -4,7 +4,9 @@
 
 1. interfaces (section V) on each view -- the scene's ``frames``, or each ``[[views]]`` entry of a
    two-half scene: the axis found from the rim or the given one checked (:mod:`pipeline.drum.axis`),
-   then H(X), S(X) (:mod:`pipeline.drum.interfaces`), stitched into one profile over the drum;
+   then H(X), S(X) (:mod:`pipeline.drum.interfaces`), H moved to the zero of the layer's velocity
+   profile from tracked beads (:mod:`pipeline.drum.bead_velocity`), stitched into one profile over
+   the drum;
 2. appendix C (:func:`closures.geometry.curvilinear`): x(X), theta(X) from a smoothing fit, R(x)
    along the normal;
 3. the closures (:func:`closures.fitting.fit_drum`): q from the exact integral of eq. 6,
